@@ -1,0 +1,127 @@
+"""DMLAC, Deep Model Learning Actor-Critic (thesis chapter 4, Algorithm 1)."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import chex
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from dmlac_jax import losses
+from dmlac_jax.agents.common import AgentBase, NetState, gradient_step, init_net, soft_update
+from dmlac_jax.config import Config
+from dmlac_jax.replay import ReplayState
+
+MODEL_STREAM, REWARD_STREAM, VALUE_STREAM = 0, 1, 2
+
+
+@struct.dataclass
+class DMLACState:
+    """Policy ``mu`` and value ``V`` with target nets; transition ``M_T`` and reward ``M_r`` models."""
+
+    policy: NetState
+    value: NetState
+    transition: NetState
+    reward: NetState
+
+
+@dataclasses.dataclass(frozen=True)
+class DMLAC(AgentBase):
+    """DMLAC for a box action space ``[action_low, action_high]`` and ``obs_dim`` observations.
+
+    One update (Algorithm 1, in the original code's order): the transition model (eq. 4.2), the
+    reward model (4.1), the policy by ascent of eq. 4.8, its target, the value function towards the
+    imagined lambda-return (4.9-4.11), its target. With prioritized replay each of the model, reward
+    and value/policy streams draws its own minibatch (section 4.5); with uniform replay one minibatch
+    serves all four, as in Algorithm 1.
+    """
+
+    obs_dim: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    config: Config
+
+    num_streams = 3
+
+    @property
+    def optimizers(self) -> dict[str, optax.GradientTransformation]:
+        c = self.config
+        return {"policy": optax.adam(c.policy_lr), "value": optax.adam(c.critic_lr),
+                "transition": optax.adam(c.model_lr), "reward": optax.adam(c.model_lr)}
+
+    def init(self, key: chex.PRNGKey) -> DMLACState:
+        nets, opts = self.networks, self.optimizers
+        s, a = self._example_inputs()
+        k_pi, k_v, k_t, k_r = jax.random.split(key, 4)
+        return DMLACState(
+            policy=init_net(nets["policy"], k_pi, opts["policy"], s, target=True),
+            value=init_net(nets["value"], k_v, opts["value"], s, target=True),
+            transition=init_net(nets["transition"], k_t, opts["transition"], s, a, target=False),
+            reward=init_net(nets["reward"], k_r, opts["reward"], s, a, target=False),
+        )
+
+    def absorbing_priorities(self, replay_state: ReplayState) -> jax.Array:
+        """Stream priorities ``[num_streams]`` of absorbing transitions: the model and reward
+        streams' maximum, and 0 in the value stream (they train only the models)."""
+        return replay_state.max_priority * jnp.array([1.0, 1.0, 0.0])
+
+    def update_once(self, state: DMLACState, replay_state: ReplayState,
+                    key: chex.PRNGKey) -> tuple[DMLACState, ReplayState, dict[str, jax.Array]]:
+        c, nets, opts = self.config, self.networks, self.optimizers
+        apply = {name: net.apply for name, net in nets.items()}
+        k_model, k_reward, k_value = jax.random.split(key, 3)
+        if self.prioritized:
+            model_sample = self._draw(replay_state, k_model, MODEL_STREAM)
+            reward_sample = self._draw(replay_state, k_reward, REWARD_STREAM)
+            value_sample = self._draw(replay_state, k_value, VALUE_STREAM)
+        else:
+            model_sample = reward_sample = value_sample = self._draw(replay_state, k_model, 0)
+
+        # Transition model, eq. 4.2.
+        b = model_sample.batch
+        (model_loss, model_err), grads = jax.value_and_grad(
+            partial(losses.transition_model_loss, transition_apply=apply["transition"]), has_aux=True
+        )(state.transition.params, b.obs, b.action, b.next_obs, model_sample.weights)
+        transition = gradient_step(state.transition, grads, opts["transition"])
+
+        # Reward model, eq. 4.1.
+        b = reward_sample.batch
+        (reward_loss, reward_err), grads = jax.value_and_grad(
+            partial(losses.reward_model_loss, reward_apply=apply["reward"]), has_aux=True
+        )(state.reward.params, b.obs, b.action, b.reward, reward_sample.weights)
+        reward = gradient_step(state.reward, grads, opts["reward"])
+
+        # Policy, ascent of eq. 4.8 through the updated models and the online value function.
+        obs = value_sample.batch.obs
+        (policy_loss, _), grads = jax.value_and_grad(
+            partial(losses.dmlac_policy_loss, policy_apply=apply["policy"],
+                    transition_apply=apply["transition"], reward_apply=apply["reward"],
+                    value_apply=apply["value"]),
+            has_aux=True,
+        )(state.policy.params, transition.params, reward.params, state.value.params, obs, c.discount,
+          value_sample.weights)
+        policy = soft_update(gradient_step(state.policy, grads, opts["policy"]), c.tau)
+
+        # Value, eqs. 4.9-4.11: lambda-returns imagined with the target policy and target value.
+        targets = losses.dmlac_value_targets(
+            policy.target_params, transition.params, reward.params, state.value.target_params, obs,
+            c.discount, c.lam, c.n_step, policy_apply=apply["policy"],
+            transition_apply=apply["transition"], reward_apply=apply["reward"],
+            value_apply=apply["value"])
+        (value_loss, td_error), grads = jax.value_and_grad(
+            partial(losses.value_loss, value_apply=apply["value"]), has_aux=True
+        )(state.value.params, obs, targets, value_sample.weights)
+        value = soft_update(gradient_step(state.value, grads, opts["value"]), c.tau)
+
+        replay_state = self._write_priorities(replay_state, MODEL_STREAM, model_sample.indices, model_err)
+        replay_state = self._write_priorities(replay_state, REWARD_STREAM, reward_sample.indices, reward_err)
+        replay_state = self._write_priorities(replay_state, VALUE_STREAM, value_sample.indices, td_error)
+
+        new_state = DMLACState(policy=policy, value=value, transition=transition, reward=reward)
+        metrics = {"model_loss": model_loss, "reward_loss": reward_loss, "policy_loss": policy_loss,
+                   "value_loss": value_loss, "value_target": jnp.mean(targets)}
+        return new_state, replay_state, metrics

@@ -1,0 +1,218 @@
+"""Run configuration: one frozen :class:`Config`, the thesis presets, and up-front validation.
+
+Every field is checked when a ``Config`` is built, so a bad value fails with a ``ValueError`` that
+names the field before anything is compiled. Environment-dependent checks (action space, shapes)
+happen when :func:`dmlac_jax.train` builds the environment, still before compilation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any
+
+ALGOS = ("dmlac", "ddpg")
+REPLAYS = ("prioritized", "uniform")
+TIME_LIMITS = ("none", "standard")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Everything that defines a training run. Defaults are the thesis' common settings (chapter 6)."""
+
+    # What to train, where, how long.
+    env: str = "pendulum"
+    algo: str = "dmlac"
+    total_steps: int = 2_500
+    num_seeds: int = 1
+    seed: int = 0
+    time_limit: str = "none"  # "none": one continuing trajectory (the thesis); "standard": Gymnasium's
+
+    # Learning (Algorithm 1).
+    batch_size: int = 256
+    updates_per_step: int = 10  # U
+    learning_starts: int = 256  # environment steps of warm-up actions before the first update
+    discount: float = 0.9
+    n_step: int = 1
+    lam: float = 0.5
+    tau: float = 0.01
+    policy_lr: float = 1e-4
+    critic_lr: float = 1e-3  # V (DMLAC) or Q (DDPG)
+    model_lr: float = 1e-3  # transition and reward models (DMLAC)
+
+    # Replay (sections 3.2, 3.3, 4.5).
+    replay: str = "prioritized"
+    replay_capacity: int = 100_000
+    per_alpha: float = 0.6
+    per_beta: float = 0.4
+    per_eps: float = 1e-6
+    absorbing_transitions: int = 10  # K absorbing transitions stored per terminal state (DMLAC)
+
+    # Exploration.
+    exploration: str = "epsilon_greedy"  # epsilon_greedy | ou | gaussian | none
+    warmup: str = "uniform"  # actions before learning_starts: uniform | ou
+    epsilon_degree: float = 4.0
+    epsilon_horizon: int | None = None  # T of eps_t = ((T - t)/T)^degree; None: total_steps + step_offset
+    step_offset: int = 0  # global step of this run's first step (continuing a schedule)
+    ou_theta: float = 0.15
+    ou_sigma: float = 0.2
+    gaussian_sigma: float = 0.1
+
+    # Networks (sections 5.2, 6.1).
+    policy_hidden: tuple[int, ...] = (256, 128)
+    value_hidden: tuple[int, ...] = (256, 128)
+    embed_dim: int = 128
+    sa_hidden: tuple[int, ...] = (128,)
+    embedding: bool = True
+    activation: str = "elu"
+    policy_activation: str | None = None  # None: same as activation
+    bounding: str = "invert"  # invert | tanh | none
+    predict_delta: bool = False
+
+    # Environment options.
+    obs_scale: tuple[float, ...] | None = None
+    reacher_target: tuple[float, float] | None = None
+    brax_backend: str | None = None
+
+    # Host loop.
+    chunk_size: int = 250  # environment steps per jitted chunk (progress, checkpoints, NaN checks)
+    progress: bool = True
+
+    def __post_init__(self):
+        # Tuples survive JSON round trips and CLI parsing as lists; normalise them.
+        for name in ("policy_hidden", "value_hidden", "sa_hidden", "obs_scale", "reacher_target"):
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
+        validate(self)
+
+    # ------------------------------------------------------------------------------ helpers
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "Config":
+        """A thesis preset (see :data:`PRESETS`) with ``overrides`` applied."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+        fields = {**PRESETS[name], **overrides}
+        _check_field_names(fields)
+        return cls(**fields)
+
+    def replace(self, **changes: Any) -> "Config":
+        _check_field_names(changes)
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def schedule_horizon(self) -> int:
+        return self.epsilon_horizon or (self.total_steps + self.step_offset)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Config":
+        _check_field_names(d)
+        return cls(**d)
+
+
+def _check_field_names(fields: dict[str, Any]) -> None:
+    known = {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise ValueError(f"unknown Config field(s) {unknown}; known fields: {sorted(known)}")
+
+
+def _require(ok: bool, field: str, value: Any, why: str) -> None:
+    if not ok:
+        raise ValueError(f"Config.{field}={value!r}: {why}")
+
+
+def validate(c: Config) -> None:
+    """Raise ``ValueError`` naming the first invalid field of ``c``."""
+    from dmlac_jax.exploration import KINDS, WARMUPS
+    from dmlac_jax.networks import ACTIVATIONS, BOUNDINGS
+
+    def is_int(x):
+        return isinstance(x, int) and not isinstance(x, bool)
+
+    def is_num(x):
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    _require(isinstance(c.env, str) and c.env != "", "env", c.env, "must be a non-empty string")
+    _require(c.algo in ALGOS, "algo", c.algo, f"must be one of {ALGOS}")
+    for name in ("total_steps", "num_seeds", "batch_size", "updates_per_step", "replay_capacity",
+                 "n_step", "chunk_size", "embed_dim"):
+        v = getattr(c, name)
+        _require(is_int(v) and v >= 1, name, v, "must be a positive integer")
+    for name in ("seed", "learning_starts", "absorbing_transitions", "step_offset"):
+        v = getattr(c, name)
+        _require(is_int(v) and v >= 0, name, v, "must be a non-negative integer")
+    _require(c.learning_starts >= 1, "learning_starts", c.learning_starts,
+             "must be >= 1 (the first update needs at least one stored transition)")
+    _require(c.batch_size <= c.replay_capacity, "batch_size", c.batch_size,
+             f"is larger than replay_capacity={c.replay_capacity}")
+    _require(c.absorbing_transitions <= c.replay_capacity, "absorbing_transitions",
+             c.absorbing_transitions, f"is larger than replay_capacity={c.replay_capacity}")
+    for name in ("discount", "lam", "tau"):
+        v = getattr(c, name)
+        _require(is_num(v) and 0.0 <= v <= 1.0, name, v, "must be a number in [0, 1]")
+    for name in ("policy_lr", "critic_lr", "model_lr", "ou_sigma", "gaussian_sigma", "epsilon_degree"):
+        v = getattr(c, name)
+        _require(is_num(v) and v > 0, name, v, "must be a positive number")
+    _require(is_num(c.ou_theta) and c.ou_theta >= 0, "ou_theta", c.ou_theta, "must be >= 0")
+    _require(c.replay in REPLAYS, "replay", c.replay, f"must be one of {REPLAYS}")
+    _require(is_num(c.per_alpha) and c.per_alpha >= 0, "per_alpha", c.per_alpha, "must be >= 0")
+    _require(is_num(c.per_beta) and 0 <= c.per_beta <= 1, "per_beta", c.per_beta, "must be in [0, 1]")
+    _require(is_num(c.per_eps) and c.per_eps >= 0, "per_eps", c.per_eps, "must be >= 0")
+    _require(c.exploration in KINDS, "exploration", c.exploration, f"must be one of {KINDS}")
+    _require(c.warmup in WARMUPS, "warmup", c.warmup, f"must be one of {WARMUPS}")
+    _require(c.epsilon_horizon is None or (is_int(c.epsilon_horizon) and c.epsilon_horizon >= 1),
+             "epsilon_horizon", c.epsilon_horizon, "must be None or a positive integer")
+    _require(c.time_limit in TIME_LIMITS, "time_limit", c.time_limit, f"must be one of {TIME_LIMITS}")
+    for name in ("policy_hidden", "value_hidden", "sa_hidden"):
+        v = getattr(c, name)
+        _require(isinstance(v, tuple) and all(is_int(w) and w >= 1 for w in v), name, v,
+                 "must be a tuple of positive layer widths")
+    _require(len(c.policy_hidden) >= 1 and len(c.value_hidden) >= 1, "policy_hidden/value_hidden",
+             (c.policy_hidden, c.value_hidden), "need at least one hidden layer")
+    _require(c.activation in ACTIVATIONS, "activation", c.activation, f"must be one of {sorted(ACTIVATIONS)}")
+    _require(c.policy_activation is None or c.policy_activation in ACTIVATIONS, "policy_activation",
+             c.policy_activation, f"must be None or one of {sorted(ACTIVATIONS)}")
+    _require(c.bounding in BOUNDINGS, "bounding", c.bounding, f"must be one of {BOUNDINGS}")
+    _require(isinstance(c.embedding, bool), "embedding", c.embedding, "must be a bool")
+    _require(isinstance(c.predict_delta, bool), "predict_delta", c.predict_delta, "must be a bool")
+    _require(c.obs_scale is None or (isinstance(c.obs_scale, tuple) and all(is_num(x) for x in c.obs_scale)),
+             "obs_scale", c.obs_scale, "must be None or a tuple of numbers")
+    _require(c.reacher_target is None or (isinstance(c.reacher_target, tuple) and len(c.reacher_target) == 2
+                                          and all(is_num(x) for x in c.reacher_target)),
+             "reacher_target", c.reacher_target, "must be None or an (x, y) pair")
+
+
+# Facts from the thesis and its notebooks (../shared/reference/original-implementation-notes.md).
+# Prioritized replay follows the original code: alpha = 1 and no importance weights (beta = 0).
+_COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, replay_capacity=100_000,
+               learning_starts=256, updates_per_step=10, tau=0.01, time_limit="none")
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,
+                     exploration="epsilon_greedy", epsilon_degree=4.0),
+    "pendulum-episodic": dict(_COMMON, env="pendulum-episodic", total_steps=4_000, batch_size=256,
+                              discount=0.9, n_step=1, exploration="epsilon_greedy", epsilon_degree=4.0,
+                              absorbing_transitions=0),
+    "mountaincar": dict(_COMMON, env="mountaincar", total_steps=8_000, batch_size=64, discount=0.99,
+                        n_step=1, exploration="none", warmup="ou", obs_scale=(1.0, 10.0),
+                        absorbing_transitions=10),
+    "reacher": dict(_COMMON, env="reacher", total_steps=8_000, batch_size=64, discount=0.9, n_step=1,
+                    exploration="epsilon_greedy", epsilon_degree=4.0, reacher_target=(-0.159, 0.069)),
+    # Phase 1 of the transfer experiment; phase 2 is the same preset with
+    # reacher_target=REACHER_TARGET_UPPER_LEFT, step_offset=5000, learning_starts=100 (see experiments).
+    "reacher-transfer": dict(_COMMON, env="reacher", total_steps=5_000, batch_size=64, discount=0.9,
+                             n_step=1, exploration="epsilon_greedy", epsilon_degree=4.0,
+                             epsilon_horizon=10_000, reacher_target=(0.109, -0.179)),
+}
+
+REACHER_TARGET_BOTTOM_RIGHT = (0.109, -0.179)
+REACHER_TARGET_UPPER_LEFT = (-0.159, 0.069)

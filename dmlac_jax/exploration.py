@@ -1,0 +1,111 @@
+"""Exploration: epsilon-greedy with polynomial decay, Ornstein-Uhlenbeck and Gaussian noise.
+
+An :class:`Exploration` is a frozen, hashable description; ``init`` and ``select`` are pure
+functions of an :class:`ExplorationState` (the OU process value), so they run inside the jitted
+training scan and under ``vmap`` over seeds. Executed actions are always clipped to the bounds.
+
+Before ``warmup_steps`` the agent does not act: actions are uniform random in the box (the thesis'
+"random actions before learning starts") or, with ``warmup="ou"``, the OU noise itself
+(MountainCar, where OU noise is the action for the first episode's 256 steps).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+KINDS = ("epsilon_greedy", "ou", "gaussian", "none")
+WARMUPS = ("uniform", "ou")
+
+
+@struct.dataclass
+class ExplorationState:
+    """``ou [A] f32``: the Ornstein-Uhlenbeck process value (starts at ``mu``)."""
+
+    ou: jax.Array
+
+
+def polynomial_epsilon(t: jax.Array, horizon: int | jax.Array, degree: float) -> jax.Array:
+    """``eps_t = ((T - t) / T)^degree``, clipped to ``[0, 1]`` (1 at ``t = 0``, 0 from ``t = T``)."""
+    frac = jnp.clip((horizon - jnp.asarray(t, jnp.float32)) / horizon, 0.0, 1.0)
+    return frac ** degree
+
+
+def ou_step(x: jax.Array, key: chex.PRNGKey, theta: float, sigma: float, mu: float,
+            dt: float) -> jax.Array:
+    """One Euler step of ``dx = theta (mu - x) dt + sigma dW``: ``x + theta (mu - x) dt + sigma sqrt(dt) N(0, 1)``."""
+    noise = jax.random.normal(key, x.shape, x.dtype)
+    return x + theta * (mu - x) * dt + sigma * np.sqrt(dt) * noise
+
+
+@dataclasses.dataclass(frozen=True)
+class Exploration:
+    """How executed actions are chosen from the greedy action ``mu(s)`` at step ``t``."""
+
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    kind: str = "epsilon_greedy"
+    warmup_steps: int = 0
+    warmup: str = "uniform"
+    epsilon_horizon: int = 1
+    epsilon_degree: float = 4.0
+    ou_theta: float = 0.15
+    ou_sigma: float = 0.2
+    ou_mu: float = 0.0
+    ou_dt: float = 1.0
+    gaussian_sigma: float = 0.1
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown exploration {self.kind!r}; expected one of {KINDS}")
+        if self.warmup not in WARMUPS:
+            raise ValueError(f"unknown warmup {self.warmup!r}; expected one of {WARMUPS}")
+        if self.epsilon_horizon < 1:
+            raise ValueError(f"epsilon_horizon must be >= 1, got {self.epsilon_horizon}")
+
+    @property
+    def _low(self) -> jax.Array:
+        return jnp.asarray(self.action_low, jnp.float32)
+
+    @property
+    def _high(self) -> jax.Array:
+        return jnp.asarray(self.action_high, jnp.float32)
+
+    def init(self) -> ExplorationState:
+        return ExplorationState(ou=jnp.full((len(self.action_low),), self.ou_mu, jnp.float32))
+
+    def reset(self, state: ExplorationState, done: jax.Array) -> ExplorationState:
+        """Restart the OU process at ``mu`` where an episode ended (``done [] bool``)."""
+        return state.replace(ou=jnp.where(done, self.ou_mu, state.ou))
+
+    def epsilon(self, t: jax.Array) -> jax.Array:
+        return polynomial_epsilon(t, self.epsilon_horizon, self.epsilon_degree)
+
+    def select(self, state: ExplorationState, key: chex.PRNGKey, greedy_action: jax.Array,
+               t: jax.Array) -> tuple[jax.Array, ExplorationState]:
+        """The executed action ``[A]`` (clipped to the box) at step ``t``, and the new state."""
+        chex.assert_shape(greedy_action, (len(self.action_low),))
+        k_ou, k_uniform, k_coin, k_gauss = jax.random.split(key, 4)
+        low, high = self._low, self._high
+        ou = ou_step(state.ou, k_ou, self.ou_theta, self.ou_sigma, self.ou_mu, self.ou_dt)
+        uniform = jax.random.uniform(k_uniform, low.shape, jnp.float32, low, high)
+
+        if self.kind == "epsilon_greedy":
+            explore = jax.random.uniform(k_coin) < self.epsilon(t)
+            action = jnp.where(explore, uniform, greedy_action)
+        elif self.kind == "ou":
+            action = greedy_action + ou
+        elif self.kind == "gaussian":
+            scale = 0.5 * (high - low) * self.gaussian_sigma
+            action = greedy_action + scale * jax.random.normal(k_gauss, low.shape)
+        else:
+            action = greedy_action
+
+        warmup_action = ou if self.warmup == "ou" else uniform
+        action = jnp.where(t < self.warmup_steps, warmup_action, action)
+        return jnp.clip(action, low, high), state.replace(ou=ou)

@@ -1,0 +1,221 @@
+"""Neural networks of DMLAC and DDPG (thesis sections 5.2 and 6.1).
+
+All networks are flax ``linen`` modules applied to a single example or a batch:
+the leading dimensions are free, the last one is the feature dimension.
+
+- :class:`MLP` — ELU hidden layers, linear output (policy ``256 → 128`` and value ``256 → 128``).
+- :class:`StateActionMLP` — a function of ``(s, a)``: Q, transition model ``M_T`` and reward model
+  ``M_r``. With *state-action embedding* (section 5.2, Fig. 5.1) the state and the action are first
+  processed by separate layers of the same width (``s → 128``, ``a → 128``), concatenated, then
+  ``→ 128 → linear``; the plain option concatenates ``(s, a)`` at the input.
+- :class:`Policy` — an MLP followed by a *bounding layer* for a box action space: ``"invert"``
+  (inverting gradients, :func:`invert_gradients`) or ``"tanh"`` (squashing into the box) or
+  ``"none"``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Activation = Callable[[jax.Array], jax.Array]
+
+ACTIVATIONS: dict[str, Activation] = {
+    "elu": nn.elu,
+    "relu": nn.relu,
+    "tanh": jnp.tanh,
+}
+
+BOUNDINGS = ("invert", "tanh", "none")
+
+# Weights ~ N(0, 1/fan_in) (the original code's scheme), biases zero.
+_kernel_init = nn.initializers.variance_scaling(1.0, "fan_in", "normal")
+
+
+class MLP(nn.Module):
+    """``x [..., d_in] -> [..., out_dim]``: hidden layers with ``activation``, a linear output."""
+
+    hidden: Sequence[int]
+    out_dim: int
+    activation: str = "elu"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        act = ACTIVATIONS[self.activation]
+        for width in self.hidden:
+            x = act(nn.Dense(width, kernel_init=_kernel_init)(x))
+        return nn.Dense(self.out_dim, kernel_init=_kernel_init)(x)
+
+
+class StateActionMLP(nn.Module):
+    """``(s [..., S], a [..., A]) -> [..., out_dim]`` with optional state-action embedding.
+
+    ``embedding=True``: ``act(W_s s) ‖ act(W_a a)`` (each ``embed_dim`` wide) then ``hidden`` then linear.
+    ``embedding=False``: ``s ‖ a`` then ``(embed_dim, *hidden)`` then linear — the same depth.
+    """
+
+    out_dim: int
+    embed_dim: int = 128
+    hidden: Sequence[int] = (128,)
+    embedding: bool = True
+    activation: str = "elu"
+
+    @nn.compact
+    def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
+        act = ACTIVATIONS[self.activation]
+        if self.embedding:
+            hs = act(nn.Dense(self.embed_dim, kernel_init=_kernel_init, name="state_embed")(state))
+            ha = act(nn.Dense(self.embed_dim, kernel_init=_kernel_init, name="action_embed")(action))
+            x = jnp.concatenate([hs, ha], axis=-1)
+        else:
+            x = jnp.concatenate([state, action], axis=-1)
+            x = act(nn.Dense(self.embed_dim, kernel_init=_kernel_init)(x))
+        for width in self.hidden:
+            x = act(nn.Dense(width, kernel_init=_kernel_init)(x))
+        return nn.Dense(self.out_dim, kernel_init=_kernel_init)(x)
+
+
+@jax.custom_vjp
+def invert_gradients(action: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:
+    """Bounding layer of section 5.2: the identity forward.
+
+    Backward, for a loss that is *minimised*: the cotangent ``g = dL/da`` is sign-flipped on the
+    dimensions where ``a > high`` and a descent step (``-g``) would raise ``a`` further (``g < 0``),
+    or ``a < low`` and it would lower ``a`` further (``g > 0``). At or inside the bounds the gradient
+    passes unchanged. ``low``/``high`` receive zero gradient.
+    """
+    return action
+
+
+def _invert_fwd(action, low, high):
+    return action, (action, low, high)
+
+
+def _invert_bwd(residual, g):
+    action, low, high = residual
+    pushes_up_past = (action > high) & (g < 0)
+    pushes_down_past = (action < low) & (g > 0)
+    g = jnp.where(pushes_up_past | pushes_down_past, -g, g)
+    return g, jnp.zeros_like(low), jnp.zeros_like(high)
+
+
+invert_gradients.defvjp(_invert_fwd, _invert_bwd)
+
+
+class Policy(nn.Module):
+    """Deterministic policy ``mu(s) [..., S] -> [..., A]`` for the box ``[low, high]``.
+
+    ``bounding="invert"``: unbounded output with inverting gradients (the thesis; executed actions are
+    clipped by the caller); ``"tanh"``: ``low + (tanh(y) + 1) (high - low) / 2``; ``"none"``: raw output.
+    """
+
+    hidden: Sequence[int]
+    action_low: Sequence[float]
+    action_high: Sequence[float]
+    bounding: str = "invert"
+    activation: str = "elu"
+
+    @nn.compact
+    def __call__(self, state: jax.Array) -> jax.Array:
+        low = jnp.asarray(self.action_low, jnp.float32)
+        high = jnp.asarray(self.action_high, jnp.float32)
+        y = MLP(self.hidden, low.shape[0], self.activation, name="mlp")(state)
+        if self.bounding == "invert":
+            return invert_gradients(y, low, high)
+        if self.bounding == "tanh":
+            return low + (jnp.tanh(y) + 1.0) * 0.5 * (high - low)
+        if self.bounding == "none":
+            return y
+        raise ValueError(f"unknown policy bounding {self.bounding!r}; expected one of {BOUNDINGS}")
+
+
+class TransitionModel(nn.Module):
+    """``M_T(s, a) [..., S]``: the predicted next state (eq. 2.25).
+
+    With ``predict_delta`` the network's output is the change ``s' - s`` and ``s`` is added back, so
+    callers always receive the next state.
+    """
+
+    obs_dim: int
+    embed_dim: int = 128
+    hidden: Sequence[int] = (128,)
+    embedding: bool = True
+    activation: str = "elu"
+    predict_delta: bool = False
+
+    @nn.compact
+    def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
+        out = StateActionMLP(
+            self.obs_dim, self.embed_dim, self.hidden, self.embedding, self.activation, name="net"
+        )(state, action)
+        return state + out if self.predict_delta else out
+
+
+class ScalarStateActionNet(nn.Module):
+    """``f(s, a) [...]``: a scalar function of state and action (Q, or the reward model ``M_r``)."""
+
+    embed_dim: int = 128
+    hidden: Sequence[int] = (128,)
+    embedding: bool = True
+    activation: str = "elu"
+
+    @nn.compact
+    def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
+        return StateActionMLP(
+            1, self.embed_dim, self.hidden, self.embedding, self.activation, name="net"
+        )(state, action)[..., 0]
+
+
+class ValueNet(nn.Module):
+    """``V(s) [...]``: the state-value function."""
+
+    hidden: Sequence[int] = (256, 128)
+    activation: str = "elu"
+
+    @nn.compact
+    def __call__(self, state: jax.Array) -> jax.Array:
+        return MLP(self.hidden, 1, self.activation, name="mlp")(state)[..., 0]
+
+
+class NetworkSizes(NamedTuple):
+    """Layer widths (section 6.1 defaults)."""
+
+    policy_hidden: tuple[int, ...] = (256, 128)
+    value_hidden: tuple[int, ...] = (256, 128)
+    embed_dim: int = 128
+    sa_hidden: tuple[int, ...] = (128,)
+
+
+def make_networks(
+    obs_dim: int,
+    action_low: np.ndarray,
+    action_high: np.ndarray,
+    sizes: NetworkSizes = NetworkSizes(),
+    *,
+    embedding: bool = True,
+    activation: str = "elu",
+    policy_activation: str | None = None,
+    bounding: str = "invert",
+    predict_delta: bool = False,
+) -> dict[str, nn.Module]:
+    """The modules of both agents, keyed ``policy``, ``value``, ``q``, ``transition``, ``reward``."""
+    low = tuple(float(x) for x in np.asarray(action_low).reshape(-1))
+    high = tuple(float(x) for x in np.asarray(action_high).reshape(-1))
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"unknown activation {activation!r}; expected one of {sorted(ACTIVATIONS)}")
+    if bounding not in BOUNDINGS:
+        raise ValueError(f"unknown policy bounding {bounding!r}; expected one of {BOUNDINGS}")
+    sa = dict(embed_dim=sizes.embed_dim, hidden=tuple(sizes.sa_hidden), embedding=embedding,
+              activation=activation)
+    return {
+        "policy": Policy(tuple(sizes.policy_hidden), low, high, bounding,
+                         policy_activation or activation),
+        "value": ValueNet(tuple(sizes.value_hidden), activation),
+        "q": ScalarStateActionNet(**sa),
+        "transition": TransitionModel(obs_dim, predict_delta=predict_delta, **sa),
+        "reward": ScalarStateActionNet(**sa),
+    }

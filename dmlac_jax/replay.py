@@ -1,0 +1,275 @@
+"""Functional experience replay: a ring buffer in JAX arrays with sum-tree priority streams.
+
+A :class:`ReplayBuffer` is a frozen, hashable description (capacity, number of priority streams,
+``alpha``, ``eps``) whose methods are pure functions over a :class:`ReplayState` pytree:
+``init``, ``add``, ``add_batch``, ``sample_uniform``, ``sample_prioritized``,
+``update_priorities``. Everything is jittable, has no host round trip and works under ``vmap``
+(over seeds).
+
+Prioritized replay (section 3.3): ``P(i) = p_i^alpha / sum_j p_j^alpha`` with ``p_i = |delta_i| + eps``;
+a new transition gets the stream's running maximum priority; importance weights
+``w_i = (1/N * 1/P(i))^beta``, normalised by their maximum over the sampled batch.
+
+Several *priority streams* share one storage (the model-based variant of section 4.5): DMLAC keeps
+one stream for the transition model (squared error), one for the reward model (squared error) and
+one for the value function and the policy (|TD error|). ``num_streams=0`` is plain uniform replay.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+class Transition(NamedTuple):
+    """One environment transition ``(s_t, a_t, r_{t+1}, s_{t+1}, terminated_{t+1})``.
+
+    Unbatched leaves: ``obs [S] f32``, ``action [A] f32``, ``reward [] f32``, ``next_obs [S] f32``,
+    ``terminated [] bool`` (a true terminal state: no bootstrapping; time-limit truncation is not
+    stored, as it does not change the target).
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+
+
+def example_transition(obs_dim: int, action_dim: int) -> Transition:
+    """A zero :class:`Transition` with the right shapes and dtypes (for :meth:`ReplayBuffer.init`)."""
+    return Transition(
+        obs=jnp.zeros((obs_dim,), jnp.float32),
+        action=jnp.zeros((action_dim,), jnp.float32),
+        reward=jnp.zeros((), jnp.float32),
+        next_obs=jnp.zeros((obs_dim,), jnp.float32),
+        terminated=jnp.zeros((), jnp.bool_),
+    )
+
+
+@struct.dataclass
+class ReplayState:
+    """The buffer's contents.
+
+    ``data``: a :class:`Transition` whose leaves are ``[capacity, ...]``.
+    ``tree``: ``[num_streams, 2 * tree_capacity] f32`` sum trees over ``p^alpha`` (node ``k`` has
+    children ``2k, 2k+1``; the leaf of slot ``i`` is ``tree_capacity + i``; node 0 is unused).
+    ``max_priority``: ``[num_streams] f32`` running maximum of the raw priorities ``p``.
+    ``position``: ``[] i32`` next slot to write; ``size``: ``[] i32`` number of filled slots.
+    """
+
+    data: Transition
+    tree: jax.Array
+    max_priority: jax.Array
+    position: jax.Array
+    size: jax.Array
+
+
+class Sample(NamedTuple):
+    """A minibatch: ``batch`` leaves ``[B, ...]``, slot ``indices [B] i32``, IS ``weights [B] f32``."""
+
+    batch: Transition
+    indices: jax.Array
+    weights: jax.Array
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayBuffer:
+    """Static description of a replay buffer; its methods are pure functions of a ReplayState."""
+
+    capacity: int
+    num_streams: int = 0
+    alpha: float = 0.6
+    eps: float = 1e-6
+
+    def __post_init__(self):
+        if int(self.capacity) < 1:
+            raise ValueError(f"replay capacity must be >= 1, got {self.capacity}")
+        if int(self.num_streams) < 0:
+            raise ValueError(f"num_streams must be >= 0, got {self.num_streams}")
+        if not self.alpha >= 0:
+            raise ValueError(f"PER alpha must be >= 0, got {self.alpha}")
+        if not self.eps >= 0:
+            raise ValueError(f"PER eps must be >= 0, got {self.eps}")
+
+    @property
+    def tree_capacity(self) -> int:
+        """Leaves of the sum tree: the smallest power of two >= capacity."""
+        return 1 << max(int(self.capacity) - 1, 0).bit_length()
+
+    @property
+    def depth(self) -> int:
+        return self.tree_capacity.bit_length() - 1
+
+    # ------------------------------------------------------------------------------ writing
+
+    def init(self, example: Transition) -> ReplayState:
+        """An empty buffer whose slots have ``example``'s shapes and dtypes."""
+        data = jax.tree.map(
+            lambda x: jnp.zeros((self.capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example
+        )
+        return ReplayState(
+            data=data,
+            tree=jnp.zeros((self.num_streams, 2 * self.tree_capacity), jnp.float32),
+            max_priority=jnp.ones((self.num_streams,), jnp.float32),
+            position=jnp.zeros((), jnp.int32),
+            size=jnp.zeros((), jnp.int32),
+        )
+
+    def add(self, state: ReplayState, transition: Transition,
+            priorities: jax.Array | None = None) -> ReplayState:
+        """Add one unbatched transition (``priorities``: optional ``[num_streams]`` raw ``p``)."""
+        batch = jax.tree.map(lambda x: jnp.asarray(x)[None], transition)
+        return self.add_batch(state, batch, priorities=None if priorities is None else priorities[None])
+
+    def add_batch(
+        self,
+        state: ReplayState,
+        batch: Transition,
+        valid: jax.Array | None = None,
+        priorities: jax.Array | None = None,
+    ) -> ReplayState:
+        """Add ``k`` transitions (leaves ``[k, ...]``) to the ring buffer, oldest overwritten first.
+
+        ``valid [k] bool``: only these are written, in order (a fixed-shape way to add a variable
+        number under ``jit``). ``priorities [k, num_streams]``: raw priorities ``p`` per stream
+        (``None``: each stream's current maximum, the usual rule for new samples; ``0`` keeps an
+        entry out of a stream).
+        """
+        k = jax.tree.leaves(batch)[0].shape[0]
+        if k > self.capacity:
+            raise ValueError(f"cannot add {k} transitions at once to a buffer of capacity {self.capacity}")
+        chex.assert_trees_all_equal_shapes_and_dtypes(
+            jax.tree.map(lambda x: x[0], batch), jax.tree.map(lambda x: x[0], state.data),
+            custom_message="transition shapes/dtypes differ from the buffer's",
+        )
+        valid = jnp.ones((k,), jnp.bool_) if valid is None else jnp.asarray(valid, jnp.bool_)
+        chex.assert_shape(valid, (k,))
+        offsets = jnp.cumsum(valid.astype(jnp.int32)) - 1
+        slots = (state.position + offsets) % self.capacity
+        # Invalid rows are scattered out of range and dropped.
+        write_at = jnp.where(valid, slots, self.capacity)
+        data = jax.tree.map(lambda buf, x: buf.at[write_at].set(x, mode="drop"), state.data, batch)
+        n_valid = jnp.sum(valid.astype(jnp.int32))
+        new_state = state.replace(
+            data=data,
+            position=(state.position + n_valid) % self.capacity,
+            size=jnp.minimum(state.size + n_valid, self.capacity),
+        )
+        if self.num_streams == 0:
+            return new_state
+        if priorities is None:
+            priorities = jnp.broadcast_to(state.max_priority, (k, self.num_streams))
+        chex.assert_shape(priorities, (k, self.num_streams))
+        return self._set_priorities(new_state, slots, priorities, valid)
+
+    def _set_priorities(self, state: ReplayState, slots: jax.Array, priorities: jax.Array,
+                        valid: jax.Array) -> ReplayState:
+        """Set raw priorities ``[k, num_streams]`` of ``slots [k]`` in every stream."""
+        leaves = self.tree_capacity + slots
+        write_at = jnp.where(valid, leaves, 2 * self.tree_capacity)  # out of range: dropped
+        tree = state.tree.at[:, write_at].set(
+            jnp.power(priorities.T, self.alpha).astype(jnp.float32), mode="drop"
+        )
+        tree = self._refresh_parents(tree, leaves)
+        max_p = jnp.max(jnp.where(valid[:, None], priorities, 0.0), axis=0)
+        return state.replace(tree=tree, max_priority=jnp.maximum(state.max_priority, max_p))
+
+    def _refresh_parents(self, tree: jax.Array, leaves: jax.Array) -> jax.Array:
+        """Recompute the ancestors of ``leaves`` from their children (idempotent, so duplicate
+        and stale indices are harmless and no rounding error accumulates)."""
+        def level(_, carry):
+            tree, node = carry
+            node = node // 2
+            return tree.at[:, node].set(tree[:, 2 * node] + tree[:, 2 * node + 1]), node
+
+        # A rolled loop: the unrolled levels made compilation several times slower.
+        tree, _ = jax.lax.fori_loop(0, self.depth, level, (tree, leaves))
+        return tree
+
+    def update_priorities(self, state: ReplayState, stream: int, indices: jax.Array,
+                          errors: jax.Array) -> ReplayState:
+        """Set stream ``stream``'s priorities of slots ``indices [B]`` to ``p = |errors| + eps``."""
+        self._check_stream(stream)
+        chex.assert_equal_shape([indices, errors])
+        p = jnp.abs(errors).astype(jnp.float32) + self.eps
+        leaves = self.tree_capacity + indices
+        row = state.tree[stream].at[leaves].set(jnp.power(p, self.alpha))
+        row = self._refresh_parents(row[None], leaves)[0]
+        return state.replace(
+            tree=state.tree.at[stream].set(row),
+            max_priority=state.max_priority.at[stream].max(jnp.max(p)),
+        )
+
+    # ------------------------------------------------------------------------------ reading
+
+    def _check_nonempty(self, state: ReplayState) -> None:
+        if _is_concrete(state.size) and jnp.ndim(state.size) == 0 and int(state.size) == 0:
+            raise ValueError("cannot sample from an empty replay buffer (size 0): add transitions first")
+
+    def _check_stream(self, stream: int) -> None:
+        if not 0 <= int(stream) < self.num_streams:
+            raise ValueError(f"priority stream {stream} does not exist; this buffer has "
+                             f"{self.num_streams} stream(s)")
+
+    def _gather(self, state: ReplayState, indices: jax.Array) -> Transition:
+        batch = jax.tree.map(lambda x: x[indices], state.data)
+        # Under jit an empty buffer cannot raise: its samples are NaN so that any loss is NaN
+        # (which the training loop reports) instead of silently training on zeros.
+        empty = state.size == 0
+        return jax.tree.map(
+            lambda x: jnp.where(empty, jnp.nan, x) if jnp.issubdtype(x.dtype, jnp.floating) else x,
+            batch,
+        )
+
+    def sample_uniform(self, state: ReplayState, key: chex.PRNGKey, batch_size: int) -> Sample:
+        """``batch_size`` slots drawn uniformly with replacement; weights are ones."""
+        self._check_nonempty(state)
+        indices = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
+        weights = jnp.where(state.size == 0, jnp.nan, jnp.ones((batch_size,), jnp.float32))
+        return Sample(self._gather(state, indices), indices, weights)
+
+    def probabilities(self, state: ReplayState, stream: int) -> jax.Array:
+        """``P(i) [capacity]`` of stream ``stream`` (eq. 3.11)."""
+        self._check_stream(stream)
+        leaves = state.tree[stream, self.tree_capacity:self.tree_capacity + self.capacity]
+        return leaves / state.tree[stream, 1]
+
+    def sample_prioritized(self, state: ReplayState, key: chex.PRNGKey, batch_size: int,
+                           stream: int = 0, beta: float | jax.Array = 0.4) -> Sample:
+        """``batch_size`` slots drawn with ``P(i) ∝ p_i^alpha`` from stream ``stream``.
+
+        Stratified: one uniform draw in each of ``batch_size`` equal slices of the total mass, then
+        a descent of the sum tree (``depth`` vectorised gathers). IS weights
+        ``(N P(i))^-beta / max_batch (N P(j))^-beta``.
+        """
+        self._check_nonempty(state)
+        self._check_stream(stream)
+        tree = state.tree[stream]
+        total = tree[1]
+        u = (jnp.arange(batch_size) + jax.random.uniform(key, (batch_size,))) / batch_size * total
+
+        def descend(_, carry):
+            u, node = carry
+            left = tree[2 * node]
+            # Never step into an empty subtree, so rounding cannot pick a zero-priority slot.
+            go_right = (u >= left) & (tree[2 * node + 1] > 0)
+            return jnp.where(go_right, u - left, u), 2 * node + go_right.astype(jnp.int32)
+
+        _, node = jax.lax.fori_loop(0, self.depth, descend, (u, jnp.ones((batch_size,), jnp.int32)))
+        indices = node - self.tree_capacity
+        prob = tree[self.tree_capacity + indices] / total
+        n = jnp.maximum(state.size, 1).astype(jnp.float32)
+        log_w = -beta * jnp.log(jnp.maximum(n * prob, 1e-30))
+        weights = jnp.exp(log_w - jnp.max(log_w))
+        weights = jnp.where(state.size == 0, jnp.nan, weights)
+        return Sample(self._gather(state, indices), indices, weights)
