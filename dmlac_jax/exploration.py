@@ -54,6 +54,7 @@ class Exploration:
     warmup: str = "uniform"
     epsilon_horizon: int = 1
     epsilon_degree: float = 4.0
+    step_offset: int = 0  # the schedule's global step is t + step_offset (warm-up uses t)
     ou_theta: float = 0.15
     ou_sigma: float = 0.2
     ou_mu: float = 0.0
@@ -84,7 +85,7 @@ class Exploration:
         return state.replace(ou=jnp.where(done, self.ou_mu, state.ou))
 
     def epsilon(self, t: jax.Array) -> jax.Array:
-        return polynomial_epsilon(t, self.epsilon_horizon, self.epsilon_degree)
+        return polynomial_epsilon(t + self.step_offset, self.epsilon_horizon, self.epsilon_degree)
 
     def select(self, state: ExplorationState, key: chex.PRNGKey, greedy_action: jax.Array,
                t: jax.Array) -> tuple[jax.Array, ExplorationState]:

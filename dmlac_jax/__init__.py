@@ -1,0 +1,12 @@
+"""dmlac-jax: DMLAC (Kuna, 2017) and DDPG as pure, jitted JAX functions.
+
+Public API: :class:`Config` (with thesis presets), :func:`train`, :func:`evaluate`,
+:class:`TrainResult`; the building blocks live in ``networks``, ``losses``, ``replay``,
+``exploration``, ``agents`` and ``envs``.
+"""
+
+from dmlac_jax.config import PRESETS, Config
+from dmlac_jax.train import TrainingDiverged, TrainResult, evaluate, train
+
+__all__ = ["Config", "PRESETS", "TrainResult", "TrainingDiverged", "evaluate", "train"]
+__version__ = "0.1.0"

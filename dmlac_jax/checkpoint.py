@@ -1,0 +1,65 @@
+"""Atomic checkpoints of a whole run: agent, optimisers, replay with priorities, exploration, RNG
+keys, environment state, step and logs, in one msgpack file written by rename."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from typing import Any
+
+import jax
+import numpy as np
+from flax import serialization
+
+from dmlac_jax.config import Config
+
+FILENAME = "checkpoint.msgpack"
+# Fields that may differ between the run that wrote a checkpoint and the one resuming it.
+_RESUMABLE_DIFFERENCES = {"progress", "chunk_size"}
+
+
+def path(directory: str) -> str:
+    return os.path.join(directory, FILENAME)
+
+
+def exists(directory: str) -> bool:
+    return os.path.isfile(path(directory))
+
+
+def save(directory: str, config: Config, state: Any, step: int, logs: dict[str, np.ndarray]) -> str:
+    """Write ``state`` (any pytree of arrays) after ``step`` environment steps, with the logs so far."""
+    os.makedirs(directory, exist_ok=True)
+    payload = {
+        "config": config.to_json(),
+        "step": int(step),
+        "state": serialization.to_state_dict(jax.device_get(state)),
+        "logs": {k: np.asarray(v) for k, v in logs.items()},
+    }
+    data = serialization.msgpack_serialize(payload)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".checkpoint-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path(directory))  # atomic: a reader sees the old or the new file, never half
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path(directory)
+
+
+def load(directory: str, config: Config, template: Any) -> tuple[Any, int, dict[str, np.ndarray]]:
+    """Read a checkpoint into the structure of ``template``; ``config`` must match the saved one."""
+    with open(path(directory), "rb") as f:
+        payload = serialization.msgpack_restore(f.read())
+    saved = Config.from_dict(json.loads(payload["config"]))
+    diff = {k for k, v in saved.to_dict().items() if config.to_dict()[k] != v} - _RESUMABLE_DIFFERENCES
+    if diff:
+        raise ValueError(f"checkpoint in {directory!r} was written by a different config; differing "
+                         f"fields: {sorted(diff)}. Use another directory or resume=False.")
+    state = serialization.from_state_dict(template, payload["state"])
+    state = jax.tree.map(lambda t, x: np.asarray(x, dtype=np.asarray(t).dtype), template, state)
+    return state, int(payload["step"]), dict(payload.get("logs") or {})

@@ -1,0 +1,478 @@
+"""Training: ``train(config)`` for pure-JAX/Brax environments (one jitted scan) and Gymnasium ones
+(a host loop), both calling the same jitted agent functions.
+
+Data flows one way per environment step::
+
+    obs -> act (policy + exploration) -> env.step -> store in replay (+ absorbing transitions)
+        -> U fused updates (once t >= learning_starts) -> logs
+
+For JAX environments a chunk of ``chunk_size`` steps is one ``lax.scan``, ``vmap``-ed over seeds
+and jitted once; the host loop between chunks advances the progress bar, checks for divergence
+and writes checkpoints. Seed ``i`` of a run uses ``PRNGKey(config.seed + i)``, so it trains exactly
+as a one-seed run with ``seed = config.seed + i`` would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from functools import partial
+from typing import Any, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from dmlac_jax.agents import DMLAC, make_agent
+from dmlac_jax.config import Config
+from dmlac_jax.envs import GymnasiumEnv, JaxEnv, is_gymnasium_id, make_env
+from dmlac_jax.exploration import Exploration, ExplorationState
+from dmlac_jax.replay import ReplayState, Transition, example_transition
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss or a parameter became NaN/inf; the last good checkpoint (if any) is kept."""
+
+
+@struct.dataclass
+class Learner:
+    """Per-seed state of everything but the environment: agent, replay, exploration, RNG."""
+
+    agent: Any
+    replay: ReplayState
+    explore: ExplorationState
+    key: jax.Array
+
+
+@struct.dataclass
+class LoopState:
+    """Per-seed state of the jitted loop: the learner, the environment and the running episode."""
+
+    learner: Learner
+    env_state: Any
+    obs: jax.Array  # [S]
+    episode_return: jax.Array  # []
+    episode_length: jax.Array  # [] i32
+
+
+class StepLog(NamedTuple):
+    """What one environment step reports (per seed)."""
+
+    reward: jax.Array  # [] raw environment reward r_{t+1}
+    terminated: jax.Array  # [] bool
+    truncated: jax.Array  # [] bool
+    episode_return: jax.Array  # [] return of the episode that ended at this step (0 if none)
+    episode_length: jax.Array  # [] i32
+    updated: jax.Array  # [] bool: the U updates ran at this step
+    metrics: dict[str, jax.Array]  # losses averaged over the U updates (0 when not updated)
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What :func:`train` returns. Arrays are numpy, leading axis ``num_seeds``."""
+
+    config: Config
+    rewards: np.ndarray  # [num_seeds, total_steps]
+    terminated: np.ndarray  # [num_seeds, total_steps] bool
+    truncated: np.ndarray  # [num_seeds, total_steps] bool
+    episode_returns: list[list[float]]  # per seed, in order
+    episode_lengths: list[list[int]]
+    metrics: dict[str, np.ndarray]  # [num_seeds, total_steps], NaN before learning starts
+    agent: Any  # final agent state, leaves [num_seeds, ...]
+    state: Any  # final per-seed Learner (replay, exploration, keys) — for checkpoints / resuming
+    compile_seconds: float
+    run_seconds: float
+    obs_dim: int
+    action_low: np.ndarray
+    action_high: np.ndarray
+
+    @property
+    def cumulative_rewards(self) -> np.ndarray:
+        """``[num_seeds, total_steps]`` running sum of rewards from t = 0 (the thesis' measure)."""
+        return np.cumsum(self.rewards, axis=1)
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.rewards.shape[1] / max(self.run_seconds, 1e-9)
+
+
+# ------------------------------------------------------------------------------- construction
+
+
+def build_env(config: Config) -> JaxEnv:
+    return make_env(config.env, time_limit=config.time_limit, obs_scale=config.obs_scale,
+                    reacher_target=config.reacher_target, brax_backend=config.brax_backend)
+
+
+def build_gym_env(config: Config, seed: int, time_limit: str | None = None) -> GymnasiumEnv:
+    return GymnasiumEnv(config.env, seed=seed, time_limit=time_limit or config.time_limit,
+                        obs_scale=config.obs_scale, reacher_target=config.reacher_target)
+
+
+def build_exploration(config: Config, action_low, action_high) -> Exploration:
+    return Exploration(
+        action_low=tuple(float(x) for x in np.asarray(action_low).reshape(-1)),
+        action_high=tuple(float(x) for x in np.asarray(action_high).reshape(-1)),
+        kind=config.exploration, warmup_steps=config.learning_starts, warmup=config.warmup,
+        epsilon_horizon=config.schedule_horizon, epsilon_degree=config.epsilon_degree,
+        step_offset=config.step_offset, ou_theta=config.ou_theta, ou_sigma=config.ou_sigma,
+        gaussian_sigma=config.gaussian_sigma)
+
+
+class Components(NamedTuple):
+    """The static, hashable pieces a run is made of."""
+
+    config: Config
+    agent: Any
+    exploration: Exploration
+
+
+# ------------------------------------------------------------------------- the per-step pieces
+
+
+def init_learner(parts: Components, seed_key: jax.Array, agent_state: Any | None = None) -> Learner:
+    """A fresh learner for one seed; ``agent_state`` (transfer) keeps networks, Adam and targets."""
+    k_agent, key = jax.random.split(seed_key)
+    agent = parts.agent
+    if agent_state is None:
+        agent_state = agent.init(k_agent)
+    replay = agent.replay_buffer.init(example_transition(agent.obs_dim, len(agent.action_low)))
+    return Learner(agent=agent_state, replay=replay, explore=parts.exploration.init(), key=key)
+
+
+def act_step(parts: Components, learner: Learner, obs: jax.Array,
+             t: jax.Array) -> tuple[jax.Array, Learner]:
+    """The executed action ``[A]`` for ``obs [S]`` at step ``t`` (greedy policy, then exploration)."""
+    key, k_act = jax.random.split(learner.key)
+    greedy = parts.agent.act(learner.agent, obs)
+    action, explore = parts.exploration.select(learner.explore, k_act, greedy, t)
+    return action, learner.replace(explore=explore, key=key)
+
+
+def store_transition(parts: Components, replay: ReplayState, transition: Transition,
+                     key: jax.Array) -> ReplayState:
+    """Add the transition; after a terminal state DMLAC also stores K absorbing transitions
+    ``(s_T, random a, s_T, r=0)`` (sections 2.2, 4.3) in its model and reward streams."""
+    agent, config = parts.agent, parts.config
+    buffer = agent.replay_buffer
+    replay = buffer.add(replay, transition)
+    k = config.absorbing_transitions
+    if not isinstance(agent, DMLAC) or k == 0:
+        return replay
+    low = jnp.asarray(agent.action_low, jnp.float32)
+    high = jnp.asarray(agent.action_high, jnp.float32)
+    absorbing = Transition(
+        obs=jnp.broadcast_to(transition.next_obs, (k,) + transition.next_obs.shape),
+        action=jax.random.uniform(key, (k,) + low.shape, jnp.float32, low, high),
+        reward=jnp.zeros((k,), jnp.float32),
+        next_obs=jnp.broadcast_to(transition.next_obs, (k,) + transition.next_obs.shape),
+        terminated=jnp.ones((k,), jnp.bool_),
+    )
+    valid = jnp.broadcast_to(transition.terminated, (k,))
+    priorities = None
+    if buffer.num_streams:
+        priorities = jnp.broadcast_to(agent.absorbing_priorities(replay), (k, buffer.num_streams))
+    return buffer.add_batch(replay, absorbing, valid=valid, priorities=priorities)
+
+
+def learn_step(parts: Components, learner: Learner, transition: Transition, done: jax.Array,
+               t: jax.Array) -> tuple[Learner, jax.Array, dict[str, jax.Array]]:
+    """Store ``transition``, run the U fused updates once ``t >= learning_starts``, and restart the
+    exploration noise if the episode ended (``done``).
+
+    ``t`` must not be batched (it is shared by all seeds) so the ``lax.cond`` stays a real branch
+    under ``vmap`` and no update is computed before learning starts.
+    """
+    agent = parts.agent
+    key, k_store, k_update = jax.random.split(learner.key, 3)
+    replay = store_transition(parts, learner.replay, transition, k_store)
+    metric_shapes = jax.eval_shape(agent.update, learner.agent, replay, k_update)[2]
+
+    def run_updates(operands):
+        return agent.update(*operands)
+
+    def skip(operands):
+        agent_state, replay_state, _ = operands
+        return agent_state, replay_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
+
+    updated = t >= parts.config.learning_starts
+    agent_state, replay, metrics = jax.lax.cond(updated, run_updates, skip,
+                                                (learner.agent, replay, k_update))
+    explore = parts.exploration.reset(learner.explore, done)
+    return learner.replace(agent=agent_state, replay=replay, explore=explore, key=key), updated, metrics
+
+
+def env_step(parts: Components, env: JaxEnv, state: LoopState, t: jax.Array) -> tuple[LoopState, StepLog]:
+    """One step of the pure-JAX loop for one seed (act, step, learn, reset on episode end)."""
+    learner = state.learner
+    action, learner = act_step(parts, learner, state.obs, t)
+    key, k_env, k_reset = jax.random.split(learner.key, 3)
+    env_state, ts = env.step(state.env_state, action, k_env)
+    transition = Transition(state.obs, action, ts.reward, ts.obs, ts.terminated)
+    done = ts.terminated | ts.truncated
+    learner, updated, metrics = learn_step(parts, learner.replace(key=key), transition, done, t)
+
+    reset_state, reset_obs = env.reset(k_reset)
+    env_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, env_state)
+    episode_return = state.episode_return + ts.reward
+    episode_length = state.episode_length + 1
+    log = StepLog(ts.reward, ts.terminated, ts.truncated, jnp.where(done, episode_return, 0.0),
+                  episode_length, updated, metrics)
+    new_state = LoopState(
+        learner=learner, env_state=env_state, obs=jnp.where(done, reset_obs, ts.obs),
+        episode_return=jnp.where(done, 0.0, episode_return),
+        episode_length=jnp.where(done, 0, episode_length))
+    return new_state, log
+
+
+def run_chunk(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
+              states: LoopState, t0: jax.Array) -> tuple[LoopState, StepLog]:
+    """``chunk_size`` steps from step ``t0`` for all seeds: ``vmap`` over seeds of a ``lax.scan``.
+
+    Steps at or past ``total_steps`` are skipped by a branch, so every chunk has one shape (one
+    compilation) even when ``chunk_size`` does not divide ``total_steps``.
+    """
+    ts = t0 + jnp.arange(chunk_size, dtype=jnp.int32)
+
+    def one_seed(state: LoopState) -> tuple[LoopState, StepLog]:
+        def body(s, t):
+            return jax.lax.cond(t < total_steps, lambda s: env_step(parts, env, s, t),
+                                lambda s: (s, _empty_log(parts, env, s, t)), s)
+
+        return jax.lax.scan(body, state, ts)
+
+    return jax.vmap(one_seed)(states)
+
+
+def _empty_log(parts: Components, env: JaxEnv, state: LoopState, t: jax.Array) -> StepLog:
+    shapes = jax.eval_shape(lambda s: env_step(parts, env, s, t)[1], state)
+    return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
+
+# ------------------------------------------------------------------------------- validation
+
+
+def _validate_env_spec(config: Config, obs_dim: int, low: np.ndarray, high: np.ndarray,
+                       init: "TrainResult | None") -> None:
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+        raise ValueError(f"env {config.env!r}: the action space must be bounded, got low={low}, high={high}")
+    if init is not None:
+        if init.obs_dim != obs_dim:
+            raise ValueError(f"init= was trained on observations of size {init.obs_dim}, but env "
+                             f"{config.env!r} has size {obs_dim}")
+        if init.action_low.shape != low.shape:
+            raise ValueError(f"init= was trained on actions of size {init.action_low.shape[0]}, but env "
+                             f"{config.env!r} has size {low.shape[0]}")
+        if init.config.algo != config.algo:
+            raise ValueError(f"init= is a {init.config.algo!r} result; config.algo is {config.algo!r}")
+        n = jax.tree.leaves(init.agent)[0].shape[0]
+        if n != config.num_seeds:
+            raise ValueError(f"init= has {n} seeds but config.num_seeds={config.num_seeds}")
+        init_arch = {f: getattr(init.config, f) for f in _ARCH_FIELDS}
+        arch = {f: getattr(config, f) for f in _ARCH_FIELDS}
+        if init_arch != arch:
+            raise ValueError(f"init= networks differ from config's: {init_arch} vs {arch}")
+
+
+_ARCH_FIELDS = ("policy_hidden", "value_hidden", "embed_dim", "sa_hidden", "embedding", "activation",
+                "policy_activation", "bounding", "predict_delta")
+
+
+def check_finite(tree: Any) -> bool:
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+    return bool(all(np.isfinite(np.asarray(x)).all() for x in leaves))
+
+
+# -------------------------------------------------------------------------------- the entry
+
+
+def train(config: Config, init: TrainResult | None = None, *, checkpoint_dir: str | None = None,
+          resume: bool = True) -> TrainResult:
+    """Train ``config.algo`` on ``config.env`` for ``config.total_steps`` steps, ``num_seeds`` seeds.
+
+    ``init``: continue from an earlier result (transfer learning): networks, optimisers and targets
+    are kept; replay, exploration and environment start afresh. ``checkpoint_dir``: write the full
+    state there after every chunk (atomically) and, with ``resume=True``, continue from a checkpoint
+    found there. Raises ``ValueError`` for bad input before compiling and :class:`TrainingDiverged`
+    when a loss or parameter becomes non-finite.
+    """
+    if not isinstance(config, Config):
+        raise ValueError(f"train() needs a dmlac_jax.Config, got {type(config).__name__}")
+    if is_gymnasium_id(config.env):
+        from dmlac_jax.host_loop import train_gymnasium
+
+        return train_gymnasium(config, init, checkpoint_dir=checkpoint_dir, resume=resume)
+    return _train_jax(config, init, checkpoint_dir=checkpoint_dir, resume=resume)
+
+
+def _progress(config: Config, total: int, initial: int = 0):
+    if not config.progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, desc=f"{config.algo} {config.env}", unit="step",
+                leave=False)
+
+
+class _Logs:
+    """Host-side accumulation of chunk logs ``[num_seeds, chunk]``."""
+
+    def __init__(self, num_seeds: int):
+        self.chunks: list[dict[str, np.ndarray]] = []
+        self.num_seeds = num_seeds
+
+    def append(self, log: dict[str, np.ndarray], n_valid: int) -> None:
+        self.chunks.append({k: v[:, :n_valid] for k, v in log.items()})
+
+    def stacked(self) -> dict[str, np.ndarray]:
+        if not self.chunks:
+            return {}
+        return {k: np.concatenate([c[k] for c in self.chunks], axis=1) for k in self.chunks[0]}
+
+
+def _flatten_log(log: StepLog) -> dict[str, np.ndarray]:
+    out = {"reward": log.reward, "terminated": log.terminated, "truncated": log.truncated,
+           "episode_return": log.episode_return, "episode_length": log.episode_length,
+           "updated": log.updated}
+    out.update({f"metric/{k}": v for k, v in log.metrics.items()})
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def assemble_result(config: Config, parts: Components, logs: dict[str, np.ndarray], learner: Learner,
+                    compile_seconds: float, run_seconds: float, action_low, action_high) -> TrainResult:
+    done = logs["terminated"] | logs["truncated"]
+    episode_returns = [logs["episode_return"][i][done[i]].astype(float).tolist()
+                       for i in range(config.num_seeds)]
+    episode_lengths = [logs["episode_length"][i][done[i]].astype(int).tolist()
+                       for i in range(config.num_seeds)]
+    updated = logs["updated"].astype(bool)
+    metrics = {k.split("/", 1)[1]: np.where(updated, v, np.nan) for k, v in logs.items()
+               if k.startswith("metric/")}
+    return TrainResult(
+        config=config, rewards=logs["reward"].astype(np.float32), terminated=logs["terminated"],
+        truncated=logs["truncated"], episode_returns=episode_returns, episode_lengths=episode_lengths,
+        metrics=metrics, agent=jax.device_get(learner.agent), state=learner,
+        compile_seconds=compile_seconds, run_seconds=run_seconds, obs_dim=parts.agent.obs_dim,
+        action_low=np.asarray(action_low, np.float32), action_high=np.asarray(action_high, np.float32))
+
+
+def _seed_keys(config: Config) -> jax.Array:
+    return jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.num_seeds)])
+
+
+def make_components(config: Config, obs_dim: int, low, high) -> Components:
+    agent = make_agent(config, obs_dim, low, high)
+    return Components(config=config, agent=agent, exploration=build_exploration(config, low, high))
+
+
+def _diverged_message(config: Config, t_start: int, t_end: int, logs: dict[str, np.ndarray]) -> str:
+    bad = [k.split("/", 1)[1] for k, v in logs.items() if k.startswith("metric/") and
+           not np.isfinite(v).all()]
+    return (f"training diverged between steps {t_start} and {t_end} of {config.algo} on {config.env}: "
+            f"non-finite {', '.join(bad) or 'parameters'}. The last good checkpoint (if a checkpoint_dir "
+            f"was given) is kept; try lower learning rates or a smaller discount.")
+
+
+def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
+               resume: bool) -> TrainResult:
+    from dmlac_jax import checkpoint as ckpt
+
+    env = build_env(config)
+    spec = env.spec
+    _validate_env_spec(config, spec.obs_dim, spec.action_low, spec.action_high, init)
+    parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
+
+    seed_keys = _seed_keys(config)
+    if init is None:
+        states = jax.jit(jax.vmap(lambda k: init_loop_state(parts, env, k)))(seed_keys)
+    else:
+        states = jax.jit(jax.vmap(lambda k, a: init_loop_state(parts, env, k, a)))(seed_keys, init.agent)
+
+    chunk = min(config.chunk_size, config.total_steps)
+    n_chunks = -(-config.total_steps // chunk)
+    logs = _Logs(config.num_seeds)
+    t_done = 0
+    if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
+        states, t_done, saved_logs = ckpt.load(checkpoint_dir, config, states)
+        logs.chunks = [saved_logs] if saved_logs else []
+
+    run = jax.jit(partial(run_chunk, parts, env, config.total_steps, chunk), donate_argnums=(0,))
+    t_compile = time.perf_counter()
+    compiled = run.lower(states, jnp.int32(t_done)).compile()
+    compile_seconds = time.perf_counter() - t_compile
+
+    bar = _progress(config, config.total_steps, t_done)
+    run_seconds = 0.0
+    try:
+        while t_done < config.total_steps:
+            t_start = time.perf_counter()
+            new_states, log = compiled(states, jnp.int32(t_done))
+            log = _flatten_log(jax.device_get(log))
+            run_seconds += time.perf_counter() - t_start
+            n_valid = min(chunk, config.total_steps - t_done)
+            metrics_ok = all(np.isfinite(v[:, :n_valid]).all() for k, v in log.items() if k.startswith("metric/"))
+            if not (metrics_ok and check_finite(new_states.learner.agent)):
+                raise TrainingDiverged(_diverged_message(config, t_done, t_done + n_valid, log))
+            states = new_states
+            logs.append(log, n_valid)
+            t_done += n_valid
+            if checkpoint_dir is not None:
+                ckpt.save(checkpoint_dir, config, states, t_done, logs.stacked())
+            if bar is not None:
+                bar.update(n_valid)
+    finally:
+        if bar is not None:
+            bar.close()
+    return assemble_result(config, parts, logs.stacked(), states.learner, compile_seconds, run_seconds,
+                           spec.action_low, spec.action_high)
+
+
+def init_loop_state(parts: Components, env: JaxEnv, key: jax.Array, agent_state: Any = None) -> LoopState:
+    """The initial per-seed loop state: a fresh learner and a reset environment."""
+    k_learner, k_env = jax.random.split(key)
+    learner = init_learner(parts, k_learner, agent_state)
+    env_state, obs = env.reset(k_env)
+    return LoopState(learner, env_state, obs, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32))
+
+
+# ------------------------------------------------------------------------------- evaluation
+
+
+def evaluate(result: TrainResult, env_id: str, episodes: int = 10, *, seed: int = 10_000) -> np.ndarray:
+    """Per-seed mean return ``[num_seeds]`` of the deterministic (greedy, clipped) policy over
+    ``episodes`` episodes of the Gymnasium environment ``env_id`` with its standard time limit.
+
+    The run's observation scaling and fixed Reacher target are applied as in training.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    config = result.config
+    probe = GymnasiumEnv(env_id, seed=seed, time_limit="standard", obs_scale=config.obs_scale,
+                         reacher_target=config.reacher_target if "Reacher" in env_id else None)
+    spec = probe.spec
+    if spec.obs_dim != result.obs_dim:
+        raise ValueError(f"{env_id!r} has observations of size {spec.obs_dim}, but the policy was trained "
+                         f"on size {result.obs_dim} (env {config.env!r})")
+    if spec.action_low.shape != result.action_low.shape:
+        raise ValueError(f"{env_id!r} has actions of size {spec.action_dim}, the policy {result.action_low.shape[0]}")
+    agent = make_agent(config, result.obs_dim, result.action_low, result.action_high)
+    act = jax.jit(lambda s, o: jnp.clip(agent.act(s, o), spec.action_low, spec.action_high))
+    num_seeds = jax.tree.leaves(result.agent)[0].shape[0]
+    means = np.zeros(num_seeds)
+    for i in range(num_seeds):
+        agent_state = jax.tree.map(lambda x: x[i], result.agent)
+        env = GymnasiumEnv(env_id, seed=seed + i, time_limit="standard", obs_scale=config.obs_scale,
+                           reacher_target=config.reacher_target if "Reacher" in env_id else None)
+        returns = []
+        for _ in range(episodes):
+            obs, total, done = env.reset(), 0.0, False
+            while not done:
+                ts = env.step(np.asarray(act(agent_state, obs)))
+                total += float(ts.reward)
+                obs, done = ts.obs, bool(ts.terminated or ts.truncated)
+            returns.append(total)
+        means[i] = float(np.mean(returns))
+    return means
