@@ -247,6 +247,22 @@ def run_chunk(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
     return jax.vmap(one_seed)(states)
 
 
+_COMPILED: dict = {}
+
+
+def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
+                          states: LoopState):
+    """The compiled :func:`run_chunk` for these static pieces and state shapes, compiled once per
+    process (a second ``train`` of the same configuration, e.g. a resume, reuses it)."""
+    signature = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype), states)
+    key = (parts, env, total_steps, chunk_size, jax.tree.structure(signature),
+           tuple((s.shape, str(s.dtype)) for s in jax.tree.leaves(signature)))
+    if key not in _COMPILED:
+        run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,))
+        _COMPILED[key] = run.lower(signature, jax.ShapeDtypeStruct((), jnp.int32)).compile()
+    return _COMPILED[key]
+
+
 def _empty_log(parts: Components, env: JaxEnv, state: LoopState, t: jax.Array) -> StepLog:
     shapes = jax.eval_shape(lambda s: env_step(parts, env, s, t)[1], state)
     return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
@@ -399,9 +415,8 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
         states, t_done, saved_logs = ckpt.load(checkpoint_dir, config, states)
         logs.chunks = [saved_logs] if saved_logs else []
 
-    run = jax.jit(partial(run_chunk, parts, env, config.total_steps, chunk), donate_argnums=(0,))
     t_compile = time.perf_counter()
-    compiled = run.lower(states, jnp.int32(t_done)).compile()
+    compiled = compiled_chunk_runner(parts, env, config.total_steps, chunk, states)
     compile_seconds = time.perf_counter() - t_compile
 
     bar = _progress(config, config.total_steps, t_done)

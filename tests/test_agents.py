@@ -1,0 +1,155 @@
+"""DMLAC and DDPG updates on random data: what changes, by how much, under jit and vmap."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from dmlac_jax import Config
+from dmlac_jax.agents import DMLAC, DDPG, make_agent
+from dmlac_jax.replay import Transition, example_transition
+
+S, A, N = 3, 1, 200
+TINY = dict(policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,), batch_size=32,
+            replay_capacity=256, updates_per_step=3, learning_starts=1)
+
+
+def _agent(algo, replay="prioritized", **kw):
+    return make_agent(Config(algo=algo, replay=replay, **{**TINY, **kw}), S, [-2.0], [2.0])
+
+
+def _filled_replay(agent, seed=0):
+    """A buffer of N transitions of a deterministic linear system with reward -s0^2."""
+    rng = np.random.default_rng(seed)
+    s = rng.normal(size=(N, S)).astype(np.float32)
+    a = rng.uniform(-2, 2, size=(N, A)).astype(np.float32)
+    s1 = (0.9 * s + 0.1 * a).astype(np.float32)
+    r = (-s[:, 0] ** 2).astype(np.float32)
+    buf = agent.replay_buffer
+    state = buf.init(example_transition(S, A))
+    return buf.add_batch(state, Transition(s, a, r, s1, np.zeros(N, bool)))
+
+
+def _max_abs_diff(a, b):
+    return max(float(jnp.max(jnp.abs(x - y))) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+@pytest.fixture(scope="module")
+def dmlac_update():
+    agent = _agent("dmlac")
+    return agent, jax.jit(agent.update)
+
+
+def _model_losses_on_buffer(agent, state, replay):
+    """The models' losses over the whole buffer (the prioritized minibatches are biased to hard ones)."""
+    from dmlac_jax import losses
+
+    nets, d = agent.networks, replay.data
+    model, _ = losses.transition_model_loss(state.transition.params, d.obs[:N], d.action[:N], d.next_obs[:N],
+                                            transition_apply=nets["transition"].apply)
+    reward, _ = losses.reward_model_loss(state.reward.params, d.obs[:N], d.action[:N], d.reward[:N],
+                                         reward_apply=nets["reward"].apply)
+    return float(model), float(reward)
+
+
+def test_dmlac_update_lowers_model_losses(dmlac_update):
+    agent, update = dmlac_update
+    state = agent.init(jax.random.PRNGKey(0))
+    replay = _filled_replay(agent)
+    model0, reward0 = _model_losses_on_buffer(agent, state, replay)
+    for i in range(60):
+        state, replay, m = update(state, replay, jax.random.PRNGKey(i))
+    model1, reward1 = _model_losses_on_buffer(agent, state, replay)
+    assert model1 < 0.2 * model0
+    assert reward1 < 0.5 * reward0
+    assert all(np.isfinite(float(v)) for v in m.values())
+
+
+def test_dmlac_update_changes_every_network_and_tracks_targets():
+    agent = _agent("dmlac", updates_per_step=1)
+    state = agent.init(jax.random.PRNGKey(1))
+    replay = _filled_replay(agent)
+    new, new_replay, _ = jax.jit(agent.update)(state, replay, jax.random.PRNGKey(2))
+    for name in ("policy", "value", "transition", "reward"):
+        assert _max_abs_diff(getattr(state, name).params, getattr(new, name).params) > 0, name
+    # Soft update (eq. 3.13) from the initial copy: theta' = tau * theta_new + (1 - tau) * theta_old.
+    for name in ("policy", "value"):
+        expected = optax.incremental_update(getattr(new, name).params, getattr(state, name).target_params, 0.01)
+        chex.assert_trees_all_close(getattr(new, name).target_params, expected, rtol=1e-6, atol=1e-7)
+    assert new.transition.target_params is None
+    # Prioritized replay: each of the three streams had its sampled priorities rewritten.
+    changed = np.asarray(jnp.any(new_replay.tree != replay.tree, axis=1))
+    assert changed.tolist() == [True, True, True]
+
+
+def test_ddpg_update_changes_actor_critic_and_targets():
+    agent = _agent("ddpg", updates_per_step=1)
+    state = agent.init(jax.random.PRNGKey(3))
+    replay = _filled_replay(agent)
+    new, new_replay, m = jax.jit(agent.update)(state, replay, jax.random.PRNGKey(4))
+    assert set(m) == {"critic_loss", "policy_loss", "q_target"}
+    for name in ("policy", "q"):
+        assert _max_abs_diff(getattr(state, name).params, getattr(new, name).params) > 0
+        expected = optax.incremental_update(getattr(new, name).params, getattr(state, name).target_params, 0.01)
+        chex.assert_trees_all_close(getattr(new, name).target_params, expected, rtol=1e-6, atol=1e-7)
+    assert bool(jnp.any(new_replay.tree != replay.tree))
+
+
+def test_ddpg_critic_learns_the_reward_with_zero_discount():
+    agent = _agent("ddpg", replay="uniform", discount=0.0, critic_lr=3e-3)
+    state = agent.init(jax.random.PRNGKey(5))
+    replay = _filled_replay(agent)
+    update = jax.jit(agent.update)
+    losses = []
+    for i in range(80):
+        state, replay, m = update(state, replay, jax.random.PRNGKey(i))
+        losses.append(float(m["critic_loss"]))
+    assert losses[-1] < 0.2 * losses[0]
+
+
+def test_fused_updates_equal_sequential_update_once(dmlac_update):
+    agent, update = dmlac_update
+    state = agent.init(jax.random.PRNGKey(6))
+    replay = _filled_replay(agent)
+    key = jax.random.PRNGKey(7)
+    fused_state, fused_replay, _ = update(state, replay, key)
+    once = jax.jit(agent.update_once)
+    s, r = state, replay
+    for k in jax.random.split(key, agent.config.updates_per_step):
+        s, r, _ = once(s, r, k)
+    chex.assert_trees_all_close(fused_state, s, rtol=1e-5, atol=1e-6)
+    chex.assert_trees_all_close(fused_replay.tree, r.tree, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("algo", ["dmlac", "ddpg"])
+def test_update_vmapped_over_seeds_equals_each_seed(algo):
+    agent = _agent(algo, replay="uniform", updates_per_step=2)
+    keys = jax.random.split(jax.random.PRNGKey(8), 3)
+    states = jax.vmap(agent.init)(keys)
+    replays = jax.tree.map(lambda *x: jnp.stack(x), *[_filled_replay(agent, seed=i) for i in range(3)])
+    upd_keys = jax.random.split(jax.random.PRNGKey(9), 3)
+    v_states, _, v_metrics = jax.jit(jax.vmap(agent.update))(states, replays, upd_keys)
+    update = jax.jit(agent.update)
+    for i in range(3):
+        s_i, _, m_i = update(jax.tree.map(lambda x: x[i], states), jax.tree.map(lambda x: x[i], replays), upd_keys[i])
+        chex.assert_trees_all_close(jax.tree.map(lambda x: x[i], v_states), s_i, rtol=1e-4, atol=1e-5)
+        chex.assert_trees_all_close(jax.tree.map(lambda x: x[i], v_metrics), m_i, rtol=1e-4, atol=1e-5)
+
+
+def test_uniform_dmlac_uses_one_minibatch_and_act_shapes():
+    agent = _agent("dmlac", replay="uniform")
+    assert agent.replay_buffer.num_streams == 0
+    state = agent.init(jax.random.PRNGKey(10))
+    assert agent.act(state, jnp.zeros(S)).shape == (A,)
+    assert agent.act(state, jnp.zeros((4, S))).shape == (4, A)
+
+
+def test_absorbing_priorities_leave_the_value_stream():
+    agent = _agent("dmlac")
+    replay = _filled_replay(agent)
+    p = agent.absorbing_priorities(replay)
+    np.testing.assert_array_equal(np.asarray(p)[2], 0.0)
+    np.testing.assert_array_equal(np.asarray(p)[:2], np.asarray(replay.max_priority)[:2])
+    assert isinstance(agent, DMLAC) and isinstance(_agent("ddpg"), DDPG)

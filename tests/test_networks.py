@@ -1,0 +1,135 @@
+"""Networks against numpy forward passes; inverting gradients at, inside and past the bounds."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import reference as ref
+from dmlac_jax.networks import (
+    MLP, Policy, ScalarStateActionNet, TransitionModel, ValueNet, invert_gradients, make_networks)
+
+S, A, B = 3, 2, 5
+LOW, HIGH = np.array([-2.0, -1.0], np.float32), np.array([2.0, 1.0], np.float32)
+
+
+def _inputs(seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(B, S)).astype(np.float32), rng.normal(size=(B, A)).astype(np.float32)
+
+
+def test_mlp_matches_numpy_and_has_requested_widths():
+    s, _ = _inputs()
+    net = MLP((7, 4), 3)
+    params = net.init(jax.random.PRNGKey(0), s)
+    shapes = [params["params"][f"Dense_{i}"]["kernel"].shape for i in range(3)]
+    assert shapes == [(S, 7), (7, 4), (4, 3)]
+    np.testing.assert_allclose(net.apply(params, s), ref.mlp([params["params"][f"Dense_{i}"] for i in range(3)], s),
+                               rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("embedding", [True, False])
+def test_state_action_nets_match_numpy(embedding):
+    s, a = _inputs(1)
+    q = ScalarStateActionNet(embed_dim=6, hidden=(5,), embedding=embedding)
+    params = q.init(jax.random.PRNGKey(1), s, a)
+    out = q.apply(params, s, a)
+    assert out.shape == (B,)
+    np.testing.assert_allclose(out, ref.scalar_sa(params, s, a, embedding), rtol=1e-5, atol=1e-6)
+    if embedding:  # section 5.2: state and action each get their own first layer of the same width
+        net = params["params"]["net"]
+        assert net["state_embed"]["kernel"].shape == (S, 6)
+        assert net["action_embed"]["kernel"].shape == (A, 6)
+        assert net["Dense_0"]["kernel"].shape == (12, 5)
+
+
+@pytest.mark.parametrize("predict_delta", [False, True])
+def test_transition_model_predicts_next_state(predict_delta):
+    s, a = _inputs(2)
+    m = TransitionModel(S, embed_dim=6, hidden=(5,), predict_delta=predict_delta)
+    params = m.init(jax.random.PRNGKey(2), s, a)
+    np.testing.assert_allclose(m.apply(params, s, a), ref.transition(params, s, a, True, predict_delta),
+                               rtol=1e-5, atol=1e-5)
+
+
+def test_value_and_policy_shapes_and_numpy():
+    s, _ = _inputs(3)
+    v = ValueNet((6, 4))
+    pv = v.init(jax.random.PRNGKey(3), s)
+    np.testing.assert_allclose(v.apply(pv, s), ref.value(pv, s), rtol=1e-5, atol=1e-6)
+    pol = Policy((6, 4), tuple(LOW), tuple(HIGH), "tanh")
+    pp = pol.init(jax.random.PRNGKey(4), s)
+    out = pol.apply(pp, s * 100)  # saturating inputs stay inside the box
+    assert out.shape == (B, A)
+    assert np.all(out >= LOW) and np.all(out <= HIGH)
+    np.testing.assert_allclose(pol.apply(pp, s), ref.policy(pp, s, LOW, HIGH, "tanh"), rtol=1e-5, atol=1e-6)
+
+
+def test_make_networks_thesis_sizes():
+    nets = make_networks(3, [-2.0], [2.0])
+    s, a = jnp.zeros(3), jnp.zeros(1)
+    p = nets["policy"].init(jax.random.PRNGKey(0), s)["params"]["mlp"]
+    assert [p[f"Dense_{i}"]["kernel"].shape for i in range(3)] == [(3, 256), (256, 128), (128, 1)]
+    q = nets["q"].init(jax.random.PRNGKey(0), s, a)["params"]["net"]
+    assert q["state_embed"]["kernel"].shape == (3, 128) and q["action_embed"]["kernel"].shape == (1, 128)
+    assert q["Dense_0"]["kernel"].shape == (256, 128) and q["Dense_1"]["kernel"].shape == (128, 1)
+    with pytest.raises(ValueError, match="bounding"):
+        make_networks(3, [-1.0], [1.0], bounding="sigmoid")
+
+
+# ------------------------------------------------------------------------- inverting gradients
+
+
+def _cotangent_through_bound(a, g):
+    """The gradient that reaches the pre-bound action when the loss has gradient ``g`` w.r.t. the output."""
+    low, high = jnp.asarray(LOW), jnp.asarray(HIGH)
+    return jax.grad(lambda x: jnp.sum(invert_gradients(x, low, high) * g))(jnp.asarray(a))
+
+
+def test_invert_gradients_forward_is_identity():
+    a = jnp.array([3.0, -5.0])
+    np.testing.assert_array_equal(invert_gradients(a, jnp.asarray(LOW), jnp.asarray(HIGH)), a)
+
+
+@pytest.mark.parametrize(
+    "a, g, expected",
+    [
+        # past the upper bound, a descent step (-g) would raise a further: flipped
+        ([2.5, 1.5], [-1.0, -3.0], [1.0, 3.0]),
+        # past the upper bound, descent would lower a: unchanged
+        ([2.5, 1.5], [1.0, 3.0], [1.0, 3.0]),
+        # past the lower bound, descent would lower a further: flipped
+        ([-2.5, -1.5], [2.0, 0.5], [-2.0, -0.5]),
+        # past the lower bound, descent would raise a: unchanged
+        ([-2.5, -1.5], [-2.0, -0.5], [-2.0, -0.5]),
+        # exactly at the bounds: not past them, unchanged
+        ([2.0, -1.0], [-1.0, 1.0], [-1.0, 1.0]),
+        # inside: unchanged
+        ([0.3, -0.2], [-4.0, 4.0], [-4.0, 4.0]),
+        # mixed dimensions: only the offending one flips
+        ([2.5, 0.0], [-1.0, -1.0], [1.0, -1.0]),
+    ],
+)
+def test_invert_gradients_backward(a, g, expected):
+    np.testing.assert_array_equal(_cotangent_through_bound(a, jnp.asarray(g)), np.asarray(expected))
+
+
+def test_invert_gradients_bounds_get_no_gradient():
+    grads = jax.grad(lambda lo, hi: jnp.sum(invert_gradients(jnp.array([3.0, -3.0]), lo, hi)), argnums=(0, 1))(
+        jnp.asarray(LOW), jnp.asarray(HIGH))
+    np.testing.assert_array_equal(grads[0], 0.0)
+    np.testing.assert_array_equal(grads[1], 0.0)
+
+
+def test_invert_gradients_pulls_policy_back_inside():
+    """A critic preferring ever larger actions drives a bias-only policy up to the bound and then
+    back down: descent on -a with inverting gradients oscillates around ``high``, never runs away."""
+    low, high = jnp.array([-1.0]), jnp.array([1.0])
+    loss = lambda b: -jnp.sum(invert_gradients(b, low, high))  # maximise a
+    b = jnp.array([0.0])
+    trajectory = []
+    for _ in range(40):
+        b = b - 0.1 * jax.grad(loss)(b)
+        trajectory.append(float(b[0]))
+    assert max(trajectory) <= 1.0 + 0.1 + 1e-6
+    assert trajectory[-1] > 0.85

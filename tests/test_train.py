@@ -1,0 +1,184 @@
+"""train(config): short real runs per environment and algorithm, seeds, determinism, resuming,
+transfer, divergence, and bad input."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dmlac_jax import Config, TrainingDiverged, evaluate, train
+from dmlac_jax import checkpoint as ckpt
+from dmlac_jax.replay import Transition
+from dmlac_jax.train import make_components, store_transition
+
+TINY = dict(policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,), batch_size=16,
+            updates_per_step=2, learning_starts=20, replay_capacity=1_000, progress=False)
+
+
+def tiny(preset="pendulum", **kw):
+    return Config.preset(preset, **{**TINY, "total_steps": 80, "chunk_size": 40, **kw})
+
+
+@pytest.fixture(scope="module")
+def pendulum_two_seeds():
+    return train(tiny(num_seeds=2, seed=3))
+
+
+def test_pendulum_dmlac_run_shapes_and_logs(pendulum_two_seeds):
+    r = pendulum_two_seeds
+    assert r.rewards.shape == (2, 80) and r.cumulative_rewards.shape == (2, 80)
+    np.testing.assert_allclose(r.cumulative_rewards, np.cumsum(r.rewards, 1), rtol=1e-6)
+    # Pendulum-v1 rewards lie in [-(pi^2 + 0.1 * 8^2 + 0.001 * 2^2), 0].
+    assert np.all(r.rewards <= 0) and np.all(r.rewards >= -16.3)
+    # Continuing task (no time limit): no episode ends.
+    assert r.episode_returns == [[], []] and not r.truncated.any()
+    # Updates start at learning_starts: metrics NaN before, finite after.
+    assert np.isnan(r.metrics["model_loss"][:, :20]).all() and np.isfinite(r.metrics["model_loss"][:, 20:]).all()
+    assert r.compile_seconds > 0 and r.run_seconds > 0
+    assert int(np.asarray(r.state.replay.size)[0]) == 80
+
+
+def test_vmapped_seed_equals_seed_trained_alone(pendulum_two_seeds):
+    alone = train(tiny(num_seeds=1, seed=4))
+    np.testing.assert_allclose(pendulum_two_seeds.rewards[1], alone.rewards[0], rtol=1e-4, atol=1e-4)
+    chex.assert_trees_all_close(jax.tree.map(lambda x: x[1], pendulum_two_seeds.agent),
+                                jax.tree.map(lambda x: x[0], alone.agent), rtol=1e-3, atol=1e-4)
+
+
+def test_same_seed_same_result(pendulum_two_seeds):
+    again = train(tiny(num_seeds=2, seed=3))
+    np.testing.assert_array_equal(again.rewards, pendulum_two_seeds.rewards)
+    chex.assert_trees_all_equal(again.agent, pendulum_two_seeds.agent)
+
+
+def test_resume_equals_uninterrupted(tmp_path, monkeypatch, pendulum_two_seeds):
+    config = tiny(num_seeds=2, seed=3)
+    real_save = ckpt.save
+    calls = []
+
+    def save_then_crash(*args, **kwargs):
+        real_save(*args, **kwargs)
+        calls.append(1)
+        raise KeyboardInterrupt("simulated interruption after the first chunk")
+
+    monkeypatch.setattr(ckpt, "save", save_then_crash)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, checkpoint_dir=str(tmp_path))
+    monkeypatch.setattr(ckpt, "save", real_save)
+    assert calls == [1] and ckpt.exists(str(tmp_path))
+    resumed = train(config, checkpoint_dir=str(tmp_path))
+    np.testing.assert_array_equal(resumed.rewards, pendulum_two_seeds.rewards)
+    chex.assert_trees_all_equal(resumed.agent, pendulum_two_seeds.agent)
+    # A checkpoint written by another config is refused, naming the differing field.
+    with pytest.raises(ValueError, match="discount"):
+        train(config.replace(discount=0.5), checkpoint_dir=str(tmp_path))
+
+
+def test_ddpg_pendulum_runs_and_learns_something():
+    r = train(tiny(algo="ddpg", total_steps=60, chunk_size=30))
+    assert r.rewards.shape == (1, 60)
+    assert np.isfinite(r.metrics["critic_loss"][:, 20:]).all()
+    assert set(r.metrics) == {"critic_loss", "policy_loss", "q_target"}
+
+
+def test_standard_time_limit_truncates_pendulum_at_200():
+    r = train(tiny(total_steps=420, chunk_size=210, time_limit="standard", updates_per_step=1))
+    assert r.episode_lengths == [[200, 200]]
+    assert r.truncated[0].nonzero()[0].tolist() == [199, 399] and not r.terminated.any()
+    np.testing.assert_allclose(r.episode_returns[0][0], r.rewards[0, :200].sum(), rtol=1e-5)
+
+
+def test_mountaincar_dmlac_with_ou_warmup_and_obs_scale():
+    r = train(tiny("mountaincar", total_steps=60, chunk_size=60))
+    assert r.rewards.shape == (1, 60)
+    assert np.all(r.rewards <= 0.0) or r.terminated.any()
+
+
+def test_absorbing_transitions_are_stored_after_a_terminal_state():
+    config = Config(**{**TINY, "absorbing_transitions": 4})
+    parts = make_components(config, 2, np.array([-1.0]), np.array([1.0]))
+    replay = parts.agent.replay_buffer.init(
+        Transition(jnp.zeros(2), jnp.zeros(1), jnp.zeros(()), jnp.zeros(2), jnp.zeros((), bool)))
+    s, s_T = jnp.array([0.1, 0.2]), jnp.array([0.5, 0.0])
+    not_done = Transition(s, jnp.array([0.3]), jnp.array(-1.0), s_T, jnp.array(False))
+    done = not_done._replace(terminated=jnp.array(True), reward=jnp.array(100.0))
+    replay = store_transition(parts, replay, not_done, jax.random.PRNGKey(0))
+    assert int(replay.size) == 1
+    replay = store_transition(parts, replay, done, jax.random.PRNGKey(1))
+    assert int(replay.size) == 1 + 1 + 4
+    absorbing = jax.tree.map(lambda x: np.asarray(x[2:6]), replay.data)
+    np.testing.assert_array_equal(absorbing.obs, np.tile(s_T, (4, 1)))
+    np.testing.assert_array_equal(absorbing.next_obs, np.tile(s_T, (4, 1)))
+    np.testing.assert_array_equal(absorbing.reward, 0.0)
+    assert np.all(np.abs(absorbing.action) <= 1.0) and len(np.unique(absorbing.action)) == 4
+    # They train the model and reward streams only.
+    buf = parts.agent.replay_buffer
+    probs = [np.asarray(buf.probabilities(replay, k))[2:6] for k in range(3)]
+    assert probs[0].min() > 0 and probs[1].min() > 0 and np.all(probs[2] == 0)
+
+
+def test_episodic_pendulum_and_transfer_keep_networks_and_empty_replay():
+    first = train(tiny("pendulum-episodic", total_steps=40, chunk_size=40))
+    second_config = tiny("pendulum-episodic", total_steps=40, chunk_size=40, learning_starts=10, step_offset=40,
+                         epsilon_horizon=80)
+    # With zero updates in phase 2 the networks must come out exactly as they went in.
+    frozen = train(second_config.replace(learning_starts=40), init=first)
+    chex.assert_trees_all_equal(frozen.agent, first.agent)
+    assert int(np.asarray(frozen.state.replay.size)[0]) == 40  # replay started empty
+    with pytest.raises(ValueError, match="seeds"):
+        train(second_config.replace(num_seeds=2), init=first)
+    with pytest.raises(ValueError, match="networks"):
+        train(second_config.replace(policy_hidden=(8,)), init=first)
+
+
+def test_gymnasium_host_loop_runs_same_agent_and_evaluate():
+    config = Config(env="Pendulum-v1", **{**TINY, "total_steps": 50, "chunk_size": 25, "num_seeds": 2})
+    r = train(config)
+    assert r.rewards.shape == (2, 50) and np.all(r.rewards <= 0)
+    assert np.isfinite(r.metrics["value_loss"][:, 20:]).all()
+    scores = evaluate(r, "Pendulum-v1", episodes=1)
+    assert scores.shape == (2,) and np.all(scores < 0) and np.all(scores > -16.3 * 200)
+    with pytest.raises(ValueError, match="size"):
+        evaluate(r, "MountainCarContinuous-v0", episodes=1)
+
+
+def test_divergence_stops_with_a_clear_error_and_keeps_last_checkpoint(tmp_path):
+    config = tiny(total_steps=80, chunk_size=40, learning_starts=45, critic_lr=1e30, model_lr=1e30)
+    with pytest.raises(TrainingDiverged, match="diverged"):
+        train(config, checkpoint_dir=str(tmp_path))
+    assert ckpt.exists(str(tmp_path))
+    import flax.serialization as ser
+
+    with open(ckpt.path(str(tmp_path)), "rb") as f:
+        payload = ser.msgpack_restore(f.read())
+    assert payload["step"] == 40 and payload["logs"]["reward"].shape == (1, 40)
+
+
+# ----------------------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (dict(algo="sac"), "algo"), (dict(total_steps=0), "total_steps"), (dict(batch_size=-1), "batch_size"),
+    (dict(policy_lr=0.0), "policy_lr"), (dict(n_step=0), "n_step"), (dict(lam=1.5), "lam"),
+    (dict(discount=-0.1), "discount"), (dict(tau=2.0), "tau"), (dict(batch_size=512, replay_capacity=256), "batch_size"),
+    (dict(replay="fifo"), "replay"), (dict(time_limit="forever"), "time_limit"), (dict(exploration="boltzmann"), "exploration"),
+    (dict(critic_lr=float("nan")), "critic_lr"), (dict(policy_hidden=(0,)), "policy_hidden"), (dict(num_seeds=0), "num_seeds"),
+])
+def test_bad_config_values_name_the_field(overrides, field):
+    with pytest.raises(ValueError, match=field):
+        Config(**overrides)
+
+
+def test_unknown_preset_env_and_field():
+    with pytest.raises(ValueError, match="preset"):
+        Config.preset("cartpole")
+    with pytest.raises(ValueError, match="bogus"):
+        Config.preset("pendulum", bogus=1)
+    with pytest.raises(ValueError, match="not-an-env"):
+        train(Config(env="not-an-env", progress=False))
+
+
+def test_discrete_action_space_is_rejected_before_compiling():
+    with pytest.raises(ValueError, match="(?i)box|continuous"):
+        train(Config(env="CartPole-v1", progress=False))
