@@ -14,7 +14,7 @@ import numpy as np
 from dmlac_jax.config import Config
 from dmlac_jax.replay import Transition
 from dmlac_jax.train import (
-    Learner, TrainingDiverged, TrainResult, _diverged_message, _Logs, _progress, _seed_keys,
+    TrainingDiverged, TrainResult, _diverged_message, _Logs, _progress, _seed_keys,
     _validate_env_spec, act_step, assemble_result, build_gym_env, check_finite, init_learner,
     learn_step, make_components)
 
@@ -106,6 +106,5 @@ def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir:
             bar.close()
         for env in envs:
             env.close()
-    learners: Learner
     return assemble_result(config, parts, logs.stacked(), learners, compile_seconds, run_seconds,
-                           spec.action_low, spec.action_high)
+                           spec.action_low, spec.action_high, steps_run=config.total_steps - t_done)

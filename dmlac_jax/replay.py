@@ -177,12 +177,16 @@ class ReplayBuffer:
         """Set raw priorities ``[k, num_streams]`` of ``slots [k]`` in every stream."""
         leaves = self.tree_capacity + slots
         write_at = jnp.where(valid, leaves, 2 * self.tree_capacity)  # out of range: dropped
-        tree = state.tree.at[:, write_at].set(
-            jnp.power(priorities.T, self.alpha).astype(jnp.float32), mode="drop"
-        )
+        tree = state.tree.at[:, write_at].set(self._mass(priorities.T), mode="drop")
         tree = self._refresh_parents(tree, leaves)
         max_p = jnp.max(jnp.where(valid[:, None], priorities, 0.0), axis=0)
         return state.replace(tree=tree, max_priority=jnp.maximum(state.max_priority, max_p))
+
+    def _mass(self, p: jax.Array) -> jax.Array:
+        """Sum-tree mass ``p^alpha`` of raw priorities; ``p = 0`` is always mass 0 (out of the
+        stream), also for ``alpha = 0`` where ``0^0`` would be 1."""
+        p = jnp.asarray(p, jnp.float32)
+        return jnp.where(p > 0, jnp.power(p, self.alpha), 0.0).astype(jnp.float32)
 
     def _refresh_parents(self, tree: jax.Array, leaves: jax.Array) -> jax.Array:
         """Recompute the ancestors of ``leaves`` from their children (idempotent, so duplicate
@@ -203,7 +207,7 @@ class ReplayBuffer:
         chex.assert_equal_shape([indices, errors])
         p = jnp.abs(errors).astype(jnp.float32) + self.eps
         leaves = self.tree_capacity + indices
-        row = state.tree[stream].at[leaves].set(jnp.power(p, self.alpha))
+        row = state.tree[stream].at[leaves].set(self._mass(p))
         row = self._refresh_parents(row[None], leaves)[0]
         return state.replace(
             tree=state.tree.at[stream].set(row),

@@ -83,8 +83,9 @@ class TrainResult:
     metrics: dict[str, np.ndarray]  # [num_seeds, total_steps], NaN before learning starts
     agent: Any  # final agent state, leaves [num_seeds, ...]
     state: Any  # final per-seed Learner (replay, exploration, keys) — for checkpoints / resuming
-    compile_seconds: float
-    run_seconds: float
+    compile_seconds: float  # of this call (0 when the program was already compiled in this process)
+    run_seconds: float  # of the steps run by this call (a resumed run excludes earlier processes)
+    steps_run: int  # environment steps run by this call
     obs_dim: int
     action_low: np.ndarray
     action_high: np.ndarray
@@ -96,7 +97,8 @@ class TrainResult:
 
     @property
     def steps_per_second(self) -> float:
-        return self.rewards.shape[1] / max(self.run_seconds, 1e-9)
+        """Environment steps per second of this call, all seeds together counting as one step."""
+        return self.steps_run / self.run_seconds if self.run_seconds > 0 else float("nan")
 
 
 # ------------------------------------------------------------------------------- construction
@@ -358,7 +360,8 @@ def _flatten_log(log: StepLog) -> dict[str, np.ndarray]:
 
 
 def assemble_result(config: Config, parts: Components, logs: dict[str, np.ndarray], learner: Learner,
-                    compile_seconds: float, run_seconds: float, action_low, action_high) -> TrainResult:
+                    compile_seconds: float, run_seconds: float, action_low, action_high,
+                    steps_run: int) -> TrainResult:
     done = logs["terminated"] | logs["truncated"]
     episode_returns = [logs["episode_return"][i][done[i]].astype(float).tolist()
                        for i in range(config.num_seeds)]
@@ -371,7 +374,8 @@ def assemble_result(config: Config, parts: Components, logs: dict[str, np.ndarra
         config=config, rewards=logs["reward"].astype(np.float32), terminated=logs["terminated"],
         truncated=logs["truncated"], episode_returns=episode_returns, episode_lengths=episode_lengths,
         metrics=metrics, agent=jax.device_get(learner.agent), state=learner,
-        compile_seconds=compile_seconds, run_seconds=run_seconds, obs_dim=parts.agent.obs_dim,
+        compile_seconds=compile_seconds, run_seconds=run_seconds, steps_run=steps_run,
+        obs_dim=parts.agent.obs_dim,
         action_low=np.asarray(action_low, np.float32), action_high=np.asarray(action_high, np.float32))
 
 
@@ -415,8 +419,10 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
         states, t_done, saved_logs = ckpt.load(checkpoint_dir, config, states)
         logs.chunks = [saved_logs] if saved_logs else []
 
+    t_resumed = t_done
     t_compile = time.perf_counter()
-    compiled = compiled_chunk_runner(parts, env, config.total_steps, chunk, states)
+    if t_done < config.total_steps:  # a finished checkpoint only restores the result
+        compiled = compiled_chunk_runner(parts, env, config.total_steps, chunk, states)
     compile_seconds = time.perf_counter() - t_compile
 
     bar = _progress(config, config.total_steps, t_done)
@@ -442,7 +448,7 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
         if bar is not None:
             bar.close()
     return assemble_result(config, parts, logs.stacked(), states.learner, compile_seconds, run_seconds,
-                           spec.action_low, spec.action_high)
+                           spec.action_low, spec.action_high, steps_run=t_done - t_resumed)
 
 
 def init_loop_state(parts: Components, env: JaxEnv, key: jax.Array, agent_state: Any = None) -> LoopState:
