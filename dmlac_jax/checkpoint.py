@@ -16,7 +16,7 @@ from dmlac_jax.config import Config
 
 FILENAME = "checkpoint.msgpack"
 # Fields that may differ between the run that wrote a checkpoint and the one resuming it.
-_RESUMABLE_DIFFERENCES = {"progress", "chunk_size"}
+_RESUMABLE_DIFFERENCES = {"progress", "chunk_size", "num_devices"}
 
 
 def path(directory: str) -> str:

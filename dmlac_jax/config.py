@@ -75,7 +75,8 @@ class Config:
     reacher_target: tuple[float, float] | None = None
     brax_backend: str | None = None
 
-    # Host loop.
+    # Host loop and devices.
+    num_devices: int | None = None  # devices to shard seeds over (None: as many local devices as divide num_seeds)
     chunk_size: int = 250  # environment steps per jitted chunk (progress, checkpoints, NaN checks)
     progress: bool = True
 
@@ -169,6 +170,8 @@ def validate(c: Config) -> None:
     _require(is_num(c.per_eps) and c.per_eps >= 0, "per_eps", c.per_eps, "must be >= 0")
     _require(c.exploration in KINDS, "exploration", c.exploration, f"must be one of {KINDS}")
     _require(c.warmup in WARMUPS, "warmup", c.warmup, f"must be one of {WARMUPS}")
+    _require(c.num_devices is None or (is_int(c.num_devices) and c.num_devices >= 1), "num_devices",
+             c.num_devices, "must be None or a positive integer")
     _require(c.epsilon_horizon is None or (is_int(c.epsilon_horizon) and c.epsilon_horizon >= 1),
              "epsilon_horizon", c.epsilon_horizon, "must be None or a positive integer")
     _require(c.time_limit in TIME_LIMITS, "time_limit", c.time_limit, f"must be one of {TIME_LIMITS}")

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from dmlac_jax.agents import DMLAC, make_agent
 from dmlac_jax.config import Config
@@ -252,16 +253,43 @@ def run_chunk(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
 _COMPILED: dict = {}
 
 
+def seed_sharding(config: Config) -> NamedSharding | None:
+    """Shard the seed axis over devices: ``config.num_devices`` (default: all devices; across hosts
+    after ``jax.distributed.initialize``), reduced to the largest count that divides ``num_seeds``.
+    ``None`` (no sharding) on a single device. Seeds are independent, so the partitioned program
+    has no communication inside the loop."""
+    devices = jax.devices()
+    n = min(config.num_devices or len(devices), len(devices))
+    while config.num_seeds % n:
+        n -= 1
+    if n <= 1:
+        return None
+    return NamedSharding(Mesh(np.asarray(devices[:n]), ("seeds",)), PartitionSpec("seeds"))
+
+
+def _fetch(tree: Any) -> Any:
+    """Bring a (possibly multi-host, seed-sharded) pytree to the host as numpy."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(tree, tiled=True)
+    return jax.device_get(tree)
+
+
 def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
-                          states: LoopState):
-    """The compiled :func:`run_chunk` for these static pieces and state shapes, compiled once per
-    process (a second ``train`` of the same configuration, e.g. a resume, reuses it)."""
-    signature = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype), states)
-    key = (parts, env, total_steps, chunk_size, jax.tree.structure(signature),
+                          states: LoopState, sharding: NamedSharding | None = None):
+    """The compiled :func:`run_chunk` for these static pieces, state shapes and seed sharding,
+    compiled once per process (a second ``train`` of the same configuration, e.g. a resume,
+    reuses it)."""
+    signature = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype, sharding=sharding), states)
+    key = (parts, env, total_steps, chunk_size, sharding, jax.tree.structure(signature),
            tuple((s.shape, str(s.dtype)) for s in jax.tree.leaves(signature)))
     if key not in _COMPILED:
         run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,))
-        _COMPILED[key] = run.lower(signature, jax.ShapeDtypeStruct((), jnp.int32)).compile()
+        t0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=None if sharding is None else
+                                  NamedSharding(sharding.mesh, PartitionSpec()))
+        _COMPILED[key] = run.lower(signature, t0).compile()
     return _COMPILED[key]
 
 
@@ -299,9 +327,15 @@ _ARCH_FIELDS = ("policy_hidden", "value_hidden", "embed_dim", "sa_hidden", "embe
                 "policy_activation", "bounding", "predict_delta")
 
 
+@jax.jit
+def _all_finite(tree: Any) -> jax.Array:
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else jnp.bool_(True)
+
+
 def check_finite(tree: Any) -> bool:
-    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
-    return bool(all(np.isfinite(np.asarray(x)).all() for x in leaves))
+    """Whether every float leaf of ``tree`` is finite (reduced on device, one scalar comes back)."""
+    return bool(_all_finite(tree))
 
 
 # -------------------------------------------------------------------------------- the entry
@@ -373,7 +407,7 @@ def assemble_result(config: Config, parts: Components, logs: dict[str, np.ndarra
     return TrainResult(
         config=config, rewards=logs["reward"].astype(np.float32), terminated=logs["terminated"],
         truncated=logs["truncated"], episode_returns=episode_returns, episode_lengths=episode_lengths,
-        metrics=metrics, agent=jax.device_get(learner.agent), state=learner,
+        metrics=metrics, agent=_fetch(learner.agent), state=learner,
         compile_seconds=compile_seconds, run_seconds=run_seconds, steps_run=steps_run,
         obs_dim=parts.agent.obs_dim,
         action_low=np.asarray(action_low, np.float32), action_high=np.asarray(action_high, np.float32))
@@ -406,10 +440,12 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
     parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
 
     seed_keys = _seed_keys(config)
+    sharding = seed_sharding(config)
     if init is None:
-        states = jax.jit(jax.vmap(lambda k: init_loop_state(parts, env, k)))(seed_keys)
+        states = jax.jit(jax.vmap(lambda k: init_loop_state(parts, env, k)), out_shardings=sharding)(seed_keys)
     else:
-        states = jax.jit(jax.vmap(lambda k, a: init_loop_state(parts, env, k, a)))(seed_keys, init.agent)
+        states = jax.jit(jax.vmap(lambda k, a: init_loop_state(parts, env, k, a)),
+                         out_shardings=sharding)(seed_keys, init.agent)
 
     chunk = min(config.chunk_size, config.total_steps)
     n_chunks = -(-config.total_steps // chunk)
@@ -417,12 +453,13 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
     t_done = 0
     if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
         states, t_done, saved_logs = ckpt.load(checkpoint_dir, config, states)
+        states = jax.device_put(states, sharding) if sharding is not None else states
         logs.chunks = [saved_logs] if saved_logs else []
 
     t_resumed = t_done
     t_compile = time.perf_counter()
     if t_done < config.total_steps:  # a finished checkpoint only restores the result
-        compiled = compiled_chunk_runner(parts, env, config.total_steps, chunk, states)
+        compiled = compiled_chunk_runner(parts, env, config.total_steps, chunk, states, sharding)
     compile_seconds = time.perf_counter() - t_compile
 
     bar = _progress(config, config.total_steps, t_done)
@@ -431,7 +468,7 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
         while t_done < config.total_steps:
             t_start = time.perf_counter()
             new_states, log = compiled(states, jnp.int32(t_done))
-            log = _flatten_log(jax.device_get(log))
+            log = _flatten_log(_fetch(log))
             run_seconds += time.perf_counter() - t_start
             n_valid = min(chunk, config.total_steps - t_done)
             metrics_ok = all(np.isfinite(v[:, :n_valid]).all() for k, v in log.items() if k.startswith("metric/"))
@@ -441,7 +478,9 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
             logs.append(log, n_valid)
             t_done += n_valid
             if checkpoint_dir is not None:
-                ckpt.save(checkpoint_dir, config, states, t_done, logs.stacked())
+                snapshot = _fetch(states)
+                if jax.process_index() == 0:
+                    ckpt.save(checkpoint_dir, config, snapshot, t_done, logs.stacked())
             if bar is not None:
                 bar.update(n_valid)
     finally:
