@@ -6,6 +6,12 @@ A :class:`ReplayBuffer` is a frozen, hashable description (capacity, number of p
 ``update_priorities``. Everything is jittable, has no host round trip and works under ``vmap``
 (over seeds).
 
+Priorities live in a *wide sum tree*: ``depth`` levels of fan-out ``fanout`` (64), level ``l``
+holding ``fanout^l`` node sums and the last level the leaves ``p^alpha``. A draw descends one level
+per step, choosing among 64 children by a prefix sum computed as a tiny matmul, so sampling and
+updating a minibatch are ``depth`` (3 for 100,000 slots) vectorised gathers instead of the 17
+sequential steps of a binary tree.
+
 Prioritized replay (section 3.3): ``P(i) = p_i^alpha / sum_j p_j^alpha`` with ``p_i = |delta_i| + eps``;
 a new transition gets the stream's running maximum priority; importance weights
 ``w_i = (1/N * 1/P(i))^beta``, normalised by their maximum over the sampled batch.
@@ -57,14 +63,17 @@ class ReplayState:
     """The buffer's contents.
 
     ``data``: a :class:`Transition` whose leaves are ``[capacity, ...]``.
-    ``tree``: ``[num_streams, 2 * tree_capacity] f32`` sum trees over ``p^alpha`` (node ``k`` has
-    children ``2k, 2k+1``; the leaf of slot ``i`` is ``tree_capacity + i``; node 0 is unused).
+    ``tree``: one sum tree per priority stream, each a tuple of ``depth`` levels, level ``l``
+    (from 1) ``[fanout^l] f32``; node ``i`` of level ``l`` is the sum of nodes
+    ``i*fanout .. i*fanout+fanout-1`` of level ``l+1``; the last level holds the masses
+    ``p^alpha`` of slots ``0..capacity-1`` (the rest is zero padding). Separate arrays per stream
+    and level let XLA update them in place.
     ``max_priority``: ``[num_streams] f32`` running maximum of the raw priorities ``p``.
     ``position``: ``[] i32`` next slot to write; ``size``: ``[] i32`` number of filled slots.
     """
 
     data: Transition
-    tree: jax.Array
+    tree: tuple[tuple[jax.Array, ...], ...]
     max_priority: jax.Array
     position: jax.Array
     size: jax.Array
@@ -100,15 +109,23 @@ class ReplayBuffer:
             raise ValueError(f"PER alpha must be >= 0, got {self.alpha}")
         if not self.eps >= 0:
             raise ValueError(f"PER eps must be >= 0, got {self.eps}")
+        if int(self.fanout) < 2:
+            raise ValueError(f"sum-tree fanout must be >= 2, got {self.fanout}")
 
-    @property
-    def tree_capacity(self) -> int:
-        """Leaves of the sum tree: the smallest power of two >= capacity."""
-        return 1 << max(int(self.capacity) - 1, 0).bit_length()
+    fanout: int = 64
 
     @property
     def depth(self) -> int:
-        return self.tree_capacity.bit_length() - 1
+        """Levels of the sum tree: the smallest ``D >= 1`` with ``fanout^D >= capacity``."""
+        d = 1
+        while self.fanout ** d < self.capacity:
+            d += 1
+        return d
+
+    @property
+    def tree_capacity(self) -> int:
+        """Leaves of the sum tree, ``fanout^depth >= capacity``."""
+        return self.fanout ** self.depth
 
     # ------------------------------------------------------------------------------ writing
 
@@ -119,7 +136,8 @@ class ReplayBuffer:
         )
         return ReplayState(
             data=data,
-            tree=jnp.zeros((self.num_streams, 2 * self.tree_capacity), jnp.float32),
+            tree=tuple(tuple(jnp.zeros((self.fanout ** (level + 1),), jnp.float32)
+                             for level in range(self.depth)) for _ in range(self.num_streams)),
             max_priority=jnp.ones((self.num_streams,), jnp.float32),
             position=jnp.zeros((), jnp.int32),
             size=jnp.zeros((), jnp.int32),
@@ -175,10 +193,11 @@ class ReplayBuffer:
     def _set_priorities(self, state: ReplayState, slots: jax.Array, priorities: jax.Array,
                         valid: jax.Array) -> ReplayState:
         """Set raw priorities ``[k, num_streams]`` of ``slots [k]`` in every stream."""
-        leaves = self.tree_capacity + slots
-        write_at = jnp.where(valid, leaves, 2 * self.tree_capacity)  # out of range: dropped
-        tree = state.tree.at[:, write_at].set(self._mass(priorities.T), mode="drop")
-        tree = self._refresh_parents(tree, leaves)
+        write_at = jnp.where(valid, slots, self.tree_capacity)  # out of range: dropped
+        mass = self._mass(priorities)
+        tree = tuple(
+            self._set_leaves(levels, write_at, slots, mass[:, k]) for k, levels in enumerate(state.tree)
+        )
         max_p = jnp.max(jnp.where(valid[:, None], priorities, 0.0), axis=0)
         return state.replace(tree=tree, max_priority=jnp.maximum(state.max_priority, max_p))
 
@@ -188,17 +207,19 @@ class ReplayBuffer:
         p = jnp.asarray(p, jnp.float32)
         return jnp.where(p > 0, jnp.power(p, self.alpha), 0.0).astype(jnp.float32)
 
-    def _refresh_parents(self, tree: jax.Array, leaves: jax.Array) -> jax.Array:
-        """Recompute the ancestors of ``leaves`` from their children (idempotent, so duplicate
-        and stale indices are harmless and no rounding error accumulates)."""
-        def level(_, carry):
-            tree, node = carry
-            node = node // 2
-            return tree.at[:, node].set(tree[:, 2 * node] + tree[:, 2 * node + 1]), node
-
-        # A rolled loop: the unrolled levels made compilation several times slower.
-        tree, _ = jax.lax.fori_loop(0, self.depth, level, (tree, leaves))
-        return tree
+    def _set_leaves(self, levels: tuple[jax.Array, ...], write_at: jax.Array, slots: jax.Array,
+                    mass: jax.Array) -> tuple[jax.Array, ...]:
+        """Write leaf masses at ``write_at`` (out-of-range entries dropped), then recompute the
+        ancestors of ``slots`` from their children, level by level (idempotent, so duplicate and
+        stale indices are harmless and no rounding error accumulates)."""
+        levels = list(levels)
+        levels[-1] = levels[-1].at[write_at].set(mass, mode="drop")
+        node = slots
+        for level in range(self.depth - 2, -1, -1):
+            node = node // self.fanout
+            children = levels[level + 1].reshape(-1, self.fanout)[node]
+            levels[level] = levels[level].at[node].set(jnp.sum(children, axis=-1))
+        return tuple(levels)
 
     def update_priorities(self, state: ReplayState, stream: int, indices: jax.Array,
                           errors: jax.Array) -> ReplayState:
@@ -206,13 +227,10 @@ class ReplayBuffer:
         self._check_stream(stream)
         chex.assert_equal_shape([indices, errors])
         p = jnp.abs(errors).astype(jnp.float32) + self.eps
-        leaves = self.tree_capacity + indices
-        row = state.tree[stream].at[leaves].set(self._mass(p))
-        row = self._refresh_parents(row[None], leaves)[0]
+        tree = list(state.tree)
+        tree[stream] = self._set_leaves(tree[stream], indices, indices, self._mass(p))
         return state.replace(
-            tree=state.tree.at[stream].set(row),
-            max_priority=state.max_priority.at[stream].max(jnp.max(p)),
-        )
+            tree=tuple(tree), max_priority=state.max_priority.at[stream].max(jnp.max(p)))
 
     # ------------------------------------------------------------------------------ reading
 
@@ -245,33 +263,41 @@ class ReplayBuffer:
     def probabilities(self, state: ReplayState, stream: int) -> jax.Array:
         """``P(i) [capacity]`` of stream ``stream`` (eq. 3.11)."""
         self._check_stream(stream)
-        leaves = state.tree[stream, self.tree_capacity:self.tree_capacity + self.capacity]
-        return leaves / state.tree[stream, 1]
+        levels = state.tree[stream]
+        return levels[-1][:self.capacity] / jnp.sum(levels[0])
 
     def sample_prioritized(self, state: ReplayState, key: chex.PRNGKey, batch_size: int,
                            stream: int = 0, beta: float | jax.Array = 0.4) -> Sample:
         """``batch_size`` slots drawn with ``P(i) ∝ p_i^alpha`` from stream ``stream``.
 
         Stratified: one uniform draw in each of ``batch_size`` equal slices of the total mass, then
-        a descent of the sum tree (``depth`` vectorised gathers). IS weights
+        a descent of the sum tree (one vectorised step per level). IS weights
         ``(N P(i))^-beta / max_batch (N P(j))^-beta``.
         """
         self._check_nonempty(state)
         self._check_stream(stream)
-        tree = state.tree[stream]
-        total = tree[1]
+        f = self.fanout
+        # Inclusive prefix sums over `fanout` children as a matmul: exact enough and far faster
+        # on CPU than a cumulative-sum primitive.
+        upper = jnp.triu(jnp.ones((f, f), jnp.float32))
+        levels = state.tree[stream]
+        total = jnp.sum(levels[0])
         u = (jnp.arange(batch_size) + jax.random.uniform(key, (batch_size,))) / batch_size * total
-
-        def descend(_, carry):
-            u, node = carry
-            left = tree[2 * node]
-            # Never step into an empty subtree, so rounding cannot pick a zero-priority slot.
-            go_right = (u >= left) & (tree[2 * node + 1] > 0)
-            return jnp.where(go_right, u - left, u), 2 * node + go_right.astype(jnp.int32)
-
-        _, node = jax.lax.fori_loop(0, self.depth, descend, (u, jnp.ones((batch_size,), jnp.int32)))
-        indices = node - self.tree_capacity
-        prob = tree[self.tree_capacity + indices] / total
+        node = jnp.zeros((batch_size,), jnp.int32)
+        for level in levels:
+            children = level.reshape(-1, f)[node]  # [B, fanout]
+            inclusive = children @ upper
+            child = jnp.sum(inclusive <= u[:, None], axis=-1)
+            # Only ever step onto a child with mass, so rounding cannot pick an empty slot.
+            positive = children > 0
+            first = jnp.argmax(positive, axis=-1)
+            last = f - 1 - jnp.argmax(positive[:, ::-1], axis=-1)
+            child = jnp.clip(child, first, last)
+            u = u - jnp.take_along_axis(inclusive - children, child[:, None], axis=-1)[:, 0]
+            node = node * f + child.astype(jnp.int32)
+        # Only an empty buffer (no mass anywhere) can end outside the filled slots.
+        indices = jnp.clip(node, 0, jnp.maximum(state.size - 1, 0))
+        prob = levels[-1][indices] / total
         n = jnp.maximum(state.size, 1).astype(jnp.float32)
         log_w = -beta * jnp.log(jnp.maximum(n * prob, 1e-30))
         weights = jnp.exp(log_w - jnp.max(log_w))

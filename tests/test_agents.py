@@ -80,8 +80,8 @@ def test_dmlac_update_changes_every_network_and_tracks_targets():
         chex.assert_trees_all_close(getattr(new, name).target_params, expected, rtol=1e-6, atol=1e-7)
     assert new.transition.target_params is None
     # Prioritized replay: each of the three streams had its sampled priorities rewritten.
-    changed = np.asarray(jnp.any(new_replay.tree != replay.tree, axis=1))
-    assert changed.tolist() == [True, True, True]
+    changed = [bool(np.any(np.asarray(a[-1]) != np.asarray(b[-1]))) for a, b in zip(new_replay.tree, replay.tree)]
+    assert changed == [True, True, True]
 
 
 def test_ddpg_update_changes_actor_critic_and_targets():
@@ -94,7 +94,7 @@ def test_ddpg_update_changes_actor_critic_and_targets():
         assert _max_abs_diff(getattr(state, name).params, getattr(new, name).params) > 0
         expected = optax.incremental_update(getattr(new, name).params, getattr(state, name).target_params, 0.01)
         chex.assert_trees_all_close(getattr(new, name).target_params, expected, rtol=1e-6, atol=1e-7)
-    assert bool(jnp.any(new_replay.tree != replay.tree))
+    assert bool(np.any(np.asarray(new_replay.tree[0][-1]) != np.asarray(replay.tree[0][-1])))
 
 
 def test_ddpg_critic_learns_the_reward_with_zero_discount():

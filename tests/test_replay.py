@@ -18,7 +18,7 @@ from dmlac_jax.replay import ReplayBuffer, ReplayState, Sample, Transition, exam
 
 OBS, ACT = 3, 2
 EPS = 1e-3
-BUF = ReplayBuffer(capacity=10, num_streams=3, alpha=0.6, eps=EPS)  # tree_capacity 16: padded leaves
+BUF = ReplayBuffer(capacity=10, num_streams=3, alpha=0.6, eps=EPS, fanout=4)  # 2 levels, 16 leaves: padded
 BUF_A1 = dataclasses.replace(BUF, alpha=1.0)
 UNI = ReplayBuffer(capacity=10)  # num_streams=0: plain uniform replay
 EX = example_transition(OBS, ACT)
@@ -73,21 +73,20 @@ def assert_batch_is(batch: Transition, ids) -> None:
 
 def assert_tree_consistent(buf: ReplayBuffer, state: ReplayState) -> None:
     """Every internal node equals the (f32) sum of its children; padding leaves are zero."""
-    tree = np.asarray(state.tree)
-    tc = buf.tree_capacity
-    assert tree.shape == (buf.num_streams, 2 * tc)
-    assert tree.dtype == np.float32
-    children = tree[:, 2::2] + tree[:, 3::2]  # children of nodes 1 .. tc-1
-    np.testing.assert_array_equal(tree[:, 1:tc], children[:, : tc - 1])
-    np.testing.assert_array_equal(tree[:, tc + buf.capacity:], 0.0)
-    np.testing.assert_allclose(
-        tree[:, 1], tree[:, tc:].astype(np.float64).sum(axis=1), rtol=1e-5, atol=1e-7
-    )
+    assert len(state.tree) == buf.num_streams
+    for levels in state.tree:
+        levels = [np.asarray(level) for level in levels]
+        assert [level.shape for level in levels] == [(buf.fanout ** (l + 1),) for l in range(buf.depth)]
+        assert all(level.dtype == np.float32 for level in levels)
+        for parent, child in zip(levels[:-1], levels[1:]):
+            np.testing.assert_allclose(parent, child.reshape(-1, buf.fanout).sum(axis=1), rtol=1e-6, atol=0)
+        np.testing.assert_array_equal(levels[-1][buf.capacity:], 0.0)
+        np.testing.assert_allclose(levels[0].sum(), levels[-1].astype(np.float64).sum(), rtol=1e-5, atol=1e-7)
 
 
 def leaves(buf: ReplayBuffer, state: ReplayState) -> np.ndarray:
-    tc = buf.tree_capacity
-    return np.asarray(state.tree)[:, tc:tc + buf.capacity]
+    """``[num_streams, capacity]`` leaf masses ``p^alpha``."""
+    return np.stack([np.asarray(levels[-1])[:buf.capacity] for levels in state.tree])
 
 
 class RefBuffer:
@@ -221,15 +220,17 @@ def test_bad_constructor_args_raise(kwargs):
         ReplayBuffer(**kwargs)
 
 
-@pytest.mark.parametrize("capacity,tree_capacity,depth", [(1, 1, 0), (5, 8, 3), (8, 8, 3), (10, 16, 4)])
-def test_tree_capacity(capacity, tree_capacity, depth):
-    buf = ReplayBuffer(capacity=capacity, num_streams=1)
+@pytest.mark.parametrize("capacity,fanout,tree_capacity,depth",
+                         [(1, 4, 4, 1), (4, 4, 4, 1), (5, 4, 16, 2), (16, 4, 16, 2), (17, 4, 64, 3),
+                          (100_000, 64, 262_144, 3)])
+def test_tree_capacity(capacity, fanout, tree_capacity, depth):
+    buf = ReplayBuffer(capacity=capacity, num_streams=1, fanout=fanout)
     assert buf.tree_capacity == tree_capacity
     assert buf.depth == depth
 
 
 def test_buffer_is_hashable_static_description():
-    assert hash(BUF) == hash(ReplayBuffer(capacity=10, num_streams=3, alpha=0.6, eps=EPS))
+    assert hash(BUF) == hash(ReplayBuffer(capacity=10, num_streams=3, alpha=0.6, eps=EPS, fanout=4))
     assert BUF != BUF_A1
 
 
@@ -244,10 +245,12 @@ def test_init_empty_state():
         assert state.data.terminated.shape == (10,) and state.data.terminated.dtype == np.bool_
         for leaf in jax.tree.leaves(state.data):
             assert not np.any(np.asarray(leaf))
-        np.testing.assert_array_equal(np.asarray(state.tree), np.zeros((3, 32), np.float32))
+        assert len(state.tree) == 3
+        for levels in state.tree:
+            assert [np.asarray(level).tolist() for level in levels] == [[0.0] * 4, [0.0] * 16]
         np.testing.assert_array_equal(np.asarray(state.max_priority), np.ones(3, np.float32))
     uni = UNI.init(EX)
-    assert uni.tree.shape == (0, 32) and uni.max_priority.shape == (0,)
+    assert uni.tree == () and uni.max_priority.shape == (0,)
 
 
 # ------------------------------------------------------------------------------ ring buffer
@@ -605,7 +608,7 @@ def test_zero_priority_keeps_transition_out_of_a_stream_only():
 
 def test_zero_priority_excluded_even_with_alpha_zero():
     """``priorities=0`` means "not in this stream" for every alpha, also alpha = 0 (where 0^0 = 1)."""
-    buf = ReplayBuffer(capacity=4, num_streams=2, alpha=0.0)
+    buf = ReplayBuffer(capacity=4, num_streams=2, alpha=0.0, fanout=2)
     state = _add_batch(buf, buf.init(EX), make_batch(range(3)), np.ones(3, bool),
                        np.array([[1.0, 0.0], [2.0, 3.0], [1.0, 1.0]], np.float32))
     np.testing.assert_allclose(np.asarray(buf.probabilities(state, 0)), [1 / 3, 1 / 3, 1 / 3, 0.0])
@@ -624,10 +627,10 @@ def test_streams_are_independent():
     state = prioritized_state(BUF)
     state = upd(BUF, state, 2, np.arange(4, dtype=np.int32), np.array([9.0, 0.1, 0.1, 0.1]))
     p0, p2 = BUF.probabilities(state, 0), BUF.probabilities(state, 2)
-    tree0, tree2, maxp = np.asarray(state.tree)[0], np.asarray(state.tree)[2], np.asarray(state.max_priority)
+    tree0, tree2, maxp = state.tree[0], state.tree[2], np.asarray(state.max_priority)
     new = upd(BUF, state, 1, np.arange(8, dtype=np.int32), np.asarray(ERRORS[::-1] * 3.0))
-    np.testing.assert_array_equal(np.asarray(new.tree)[0], np.asarray(tree0))
-    np.testing.assert_array_equal(np.asarray(new.tree)[2], np.asarray(tree2))
+    jax.tree.map(np.testing.assert_array_equal, new.tree[0], tree0)
+    jax.tree.map(np.testing.assert_array_equal, new.tree[2], tree2)
     np.testing.assert_array_equal(np.asarray(BUF.probabilities(new, 0)), np.asarray(p0))
     np.testing.assert_array_equal(np.asarray(BUF.probabilities(new, 2)), np.asarray(p2))
     assert float(np.asarray(new.max_priority)[0]) == float(maxp[0])
@@ -725,7 +728,7 @@ def _at(tree, b):
 def test_jit_and_vmap_over_three_buffers_match_per_buffer_results():
     n = 3
     states = jax.vmap(lambda _: BUF.init(EX))(np.arange(n))  # vmap (no jit) of init
-    assert states.data.obs.shape == (n, 10, OBS) and states.tree.shape == (n, 3, 32)
+    assert states.data.obs.shape == (n, 10, OBS) and np.asarray(states.tree[2][-1]).shape == (n, 16)
     jax.tree.map(np.testing.assert_array_equal, _at(states, 1), BUF.init(EX))
     # Give the buffers different histories (different fill levels and priorities).
     first = jax.tree.map(lambda *x: np.stack(x), *[make_batch(range(10 * b, 10 * b + 7)) for b in range(n)])

@@ -28,7 +28,9 @@ def init_net(module: nn.Module, key: chex.PRNGKey, optimizer: optax.GradientTran
              *example_inputs: jax.Array, target: bool) -> NetState:
     """Initialise ``module`` on unbatched ``example_inputs``; the target starts as a copy (sec. 3.4.1)."""
     params = module.init(key, *example_inputs)
-    return NetState(params=params, target_params=params if target else None,
+    # A distinct copy, so that donating the state never donates one buffer twice.
+    target_params = jax.tree.map(lambda x: jnp.array(x, copy=True), params) if target else None
+    return NetState(params=params, target_params=target_params,
                     opt_state=optimizer.init(params))
 
 

@@ -1,0 +1,179 @@
+"""Helpers shared by the benchmark scripts (``benchmarks/`` is not a package: the scripts put this
+folder on ``sys.path``)."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import re
+import resource
+import statistics
+import sys
+import time
+from typing import Any, Callable
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# Algorithm keys of the benchmarks: "ddpg", or "dmlac<n>" (n-step DMLAC; lam from the preset, 0.5).
+DEFAULT_ALGOS = ("dmlac1", "dmlac5", "ddpg")
+REACHER_ENVS = ("reacher",)
+
+
+def algo_fields(key: str) -> dict[str, Any]:
+    """Config fields of an algorithm key: ``ddpg``, ``dmlac`` (= ``dmlac1``), ``dmlac<n>``."""
+    if key == "ddpg":
+        return {"algo": "ddpg"}
+    m = re.fullmatch(r"dmlac(\d*)", key)
+    if m is None:
+        raise ValueError(f"unknown algorithm key {key!r}: expected 'ddpg', 'dmlac' or 'dmlac<n_step>'")
+    n = int(m.group(1) or 1)
+    if n < 1:
+        raise ValueError(f"{key!r}: n_step must be >= 1")
+    return {"algo": "dmlac", "n_step": n, "lam": 0.5}
+
+
+def thesis_config(algo_key: str, env: str = "pendulum", **overrides: Any):
+    """The thesis Pendulum sizes (``Config.preset("pendulum")``: B=256, U=10, replay 100,000,
+    prioritized replay, networks 256-128 / embeddings 128) for ``algo_key`` on ``env``.
+
+    On ``reacher`` the fixed target of the thesis' Reacher preset is used (its batch size is not:
+    every benchmark runs the same update sizes)."""
+    from dmlac_jax import Config
+
+    fields: dict[str, Any] = {"env": env, "progress": False, **algo_fields(algo_key)}
+    if env in REACHER_ENVS:
+        fields["reacher_target"] = Config.preset("reacher").reacher_target
+    fields.update(overrides)
+    return Config.preset("pendulum", **fields)
+
+
+def median(xs) -> float:
+    return float(statistics.median(xs))
+
+
+def time_calls(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> list[float]:
+    """Wall times of ``repeats`` calls of ``fn`` (which must block on its result)."""
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def peak_rss_mib() -> float:
+    """Peak resident set size of this process (``ru_maxrss`` is KiB on Linux, bytes on macOS)."""
+    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return r / (1024 * 1024) if sys.platform == "darwin" else r / 1024
+
+
+def machine_info() -> dict[str, Any]:
+    import jax
+    import jaxlib
+
+    info = {
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "command": " ".join([os.path.basename(sys.executable)] + sys.argv),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+        "cpu_count": os.cpu_count(),
+        "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+    try:
+        info["loadavg_1m_5m_15m"] = list(os.getloadavg())
+    except OSError:
+        pass
+    return info
+
+
+def write_json(path: str, payload: dict[str, Any]) -> None:
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(payload, f, indent=2, default=_json_default)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def _json_default(x):
+    try:
+        import numpy as np
+
+        if isinstance(x, np.generic):
+            return x.item()
+        if isinstance(x, np.ndarray):
+            return x.tolist()
+    except ImportError:
+        pass
+    if isinstance(x, tuple):
+        return list(x)
+    return str(x)
+
+
+def format_table(headers: list[str], rows: list[list[Any]]) -> str:
+    """A plain aligned text table; floats are formatted by the caller."""
+    cells = [[str(h) for h in headers]] + [[str(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
+    lines = []
+    for j, r in enumerate(cells):
+        lines.append("  ".join(c.rjust(w) if j and _numeric(c) else c.ljust(w) for c, w in zip(r, widths)))
+        if j == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _numeric(s: str) -> bool:
+    return bool(re.fullmatch(r"[-+]?[\d,]*\.?\d+(e[-+]?\d+)?|nan|-", s))
+
+
+def fmt(x: float | None, digits: int = 3) -> str:
+    """Compact number formatting for tables (``-`` for missing)."""
+    if x is None:
+        return "-"
+    if x != x:  # NaN
+        return "nan"
+    a = abs(x)
+    if a >= 1e4:
+        return f"{x:,.0f}"
+    if a >= 100:
+        return f"{x:.1f}"
+    return f"{x:.{digits}g}"
+
+
+def filled_replay(agent, size: int | None = None, seed: int = 0):
+    """A replay state of ``agent``'s buffer holding ``size`` (default: capacity) random transitions,
+    with random priorities in every stream (so the sum trees are not uniform)."""
+    import jax
+    import jax.numpy as jnp
+
+    from dmlac_jax.replay import Transition, example_transition
+
+    buffer = agent.replay_buffer
+    obs_dim, act_dim = agent.obs_dim, len(agent.action_low)
+    size = buffer.capacity if size is None else size
+    ks = jax.random.split(jax.random.PRNGKey(seed), 6)
+    low = jnp.asarray(agent.action_low, jnp.float32)
+    high = jnp.asarray(agent.action_high, jnp.float32)
+    batch = Transition(
+        obs=jax.random.normal(ks[0], (size, obs_dim), jnp.float32),
+        action=jax.random.uniform(ks[1], (size, act_dim), jnp.float32, low, high),
+        reward=jax.random.normal(ks[2], (size,), jnp.float32),
+        next_obs=jax.random.normal(ks[3], (size, obs_dim), jnp.float32),
+        terminated=jnp.zeros((size,), jnp.bool_),
+    )
+    priorities = None
+    if buffer.num_streams:
+        priorities = jax.random.uniform(ks[4], (size, buffer.num_streams), jnp.float32, 0.01, 1.0)
+    fill = jax.jit(lambda s, b, p: buffer.add_batch(s, b, priorities=p))
+    state = buffer.init(example_transition(obs_dim, act_dim))
+    return jax.block_until_ready(fill(state, batch, priorities))

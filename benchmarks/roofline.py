@@ -1,0 +1,450 @@
+#!/usr/bin/env python
+"""How close one DMLAC / DDPG update comes to this machine's dense-matmul speed.
+
+    python benchmarks/roofline.py                        # thesis sizes, all parts
+    python benchmarks/roofline.py --json results/roofline.json
+    python benchmarks/roofline.py --variants dmlac1 --calls 3 --set batch_size=32 \
+        --set 'policy_hidden=[32,32]' --set 'value_hidden=[32,32]' --set embed_dim=32 \
+        --set 'sa_hidden=[32]' --set replay_capacity=1000     # a tiny smoke run
+
+Parts:
+(a) the analytic FLOPs of one update per term (``flops.update_flops``) and a cross-check against
+    XLA: ``cost_analysis()["flops"]`` of ``jax.jit(agent.update)`` and a trip-count-aware count of
+    the ``dot`` instructions in the optimised HLO (``flops.hlo_stats``);
+(b) the matmul rate this machine reaches on exactly the matrix products of one update (all of them
+    in one jitted call; per distinct shape; a 1024^3 matmul for reference);
+(c) the measured time of ``jax.jit(agent.update)`` (U updates, one seed, a filled 100,000 replay,
+    buffers donated as in training) and what it implies: achieved GFLOP/s, the roofline fraction,
+    and the thesis' 5-seed Pendulum protocol; plus variants (uniform vs prioritized replay, n_step 1
+    vs 5), a replay-only (sum-tree) micro-benchmark and a trip-weighted HLO op count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections import Counter
+from typing import Any
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import _common as C  # noqa: E402
+from flops import hlo_stats, matmul_flops, matmuls, param_counts, update_flops, xla_cost_flops  # noqa: E402,F401
+
+# The thesis' 5-seed Pendulum protocol: 2,500 steps, learning starts at 256, U = 10.
+PROTOCOL = {"total_steps": 2_500, "learning_starts": 256, "updates_per_step": 10, "seeds": 5}
+# DMLAC's updates start at t = learning_starts (t >= 256), so 2,500 - 256 = 2,244 updating steps.
+PROTOCOL_UPDATES = (PROTOCOL["total_steps"] - PROTOCOL["learning_starts"]) * PROTOCOL["updates_per_step"] * PROTOCOL["seeds"]
+
+DEFAULT_VARIANTS = ("dmlac1", "dmlac1-uniform", "dmlac5", "dmlac5-uniform", "ddpg", "ddpg-uniform")
+ENV_DIMS = {"pendulum": (3, 1), "reacher": (11, 2), "mountaincar": (2, 1)}
+
+
+def variant_config(name: str, overrides: dict[str, Any]):
+    """``<algo key>[-uniform]`` at the thesis sizes, plus ``overrides``."""
+    key, _, replay = name.partition("-")
+    fields = dict(overrides)
+    if replay:
+        if replay not in ("uniform", "prioritized"):
+            raise ValueError(f"variant {name!r}: the suffix must be -uniform or -prioritized")
+        fields["replay"] = replay
+    return C.thesis_config(key, **fields)
+
+
+# ------------------------------------------------------------------------------ (a) analytic
+
+
+def analytic_table(config, obs_dim: int, action_dim: int) -> tuple[str, dict[str, int]]:
+    terms = update_flops(config, obs_dim, action_dim)
+    total = sum(terms.values())
+    rows = [[k, f"{v:,}", f"{v / 1e6:.3f}", f"{100 * v / total:.1f}"] for k, v in terms.items()]
+    rows.append(["TOTAL", f"{total:,}", f"{total / 1e6:.3f}", "100.0"])
+    return C.format_table(["term", "FLOPs", "MFLOP", "%"], rows), terms
+
+
+# --------------------------------------------------------------------------- (b) matmul rates
+
+
+def _rand(key, shape):
+    import jax
+
+    return jax.random.normal(key, shape, jax.numpy.float32)
+
+
+def time_matmul_set(records, calls: int, seed: int = 0) -> dict[str, Any]:
+    """All ``records`` (each ``count`` times, every instance on its own operands, so none is CSE'd)
+    in ONE jitted call; median wall time over ``calls``."""
+    import jax
+    import jax.numpy as jnp
+
+    shapes = [(r.m, r.k, r.n) for r in records for _ in range(r.count)]
+    keys = jax.random.split(jax.random.PRNGKey(seed), 2 * len(shapes))
+    lhs = [_rand(keys[2 * i], (m, k)) for i, (m, k, n) in enumerate(shapes)]
+    rhs = [_rand(keys[2 * i + 1], (k, n)) for i, (m, k, n) in enumerate(shapes)]
+    f = jax.jit(lambda a, b: [jnp.dot(x, y) for x, y in zip(a, b)])
+    run = lambda: jax.block_until_ready(f(lhs, rhs))  # noqa: E731
+    times = C.time_calls(run, calls, warmup=2)
+    flops = sum(2 * m * k * n for m, k, n in shapes)
+    t = C.median(times)
+    return {"matmuls": len(shapes), "flops": flops, "times_s": times, "median_s": t, "gflops": flops / t / 1e9}
+
+
+def time_shape_sequential(m: int, k: int, n: int, calls: int, instances: int = 16) -> dict[str, Any]:
+    """One ``[m, k] x [k, n]`` product run ``instances`` times one after another (a ``fori_loop``
+    over distinct operands), median over ``calls``: the rate of that shape alone."""
+    import jax
+    import jax.numpy as jnp
+
+    ka, kb = jax.random.split(jax.random.PRNGKey(m * 7919 + k * 31 + n))
+    a, b = _rand(ka, (instances, m, k)), _rand(kb, (instances, k, n))
+
+    @jax.jit
+    def f(a, b):
+        def body(i, out):
+            return jax.lax.dynamic_update_index_in_dim(out, jnp.dot(a[i], b[i]), i, 0)
+
+        return jax.lax.fori_loop(0, instances, body, jnp.zeros((instances, m, n), jnp.float32))
+
+    times = C.time_calls(lambda: jax.block_until_ready(f(a, b)), calls, warmup=2)
+    t = C.median(times) / instances
+    return {"m": m, "k": k, "n": n, "seconds_per_matmul": t, "gflops": 2 * m * k * n / t / 1e9}
+
+
+def reference_matmul(calls: int, size: int = 1024) -> dict[str, Any]:
+    import jax
+    import jax.numpy as jnp
+
+    ka, kb = jax.random.split(jax.random.PRNGKey(1))
+    a, b = _rand(ka, (size, size)), _rand(kb, (size, size))
+    f = jax.jit(jnp.dot)
+    times = C.time_calls(lambda: jax.block_until_ready(f(a, b)), calls, warmup=2)
+    t = C.median(times)
+    return {"size": size, "median_s": t, "gflops": 2 * size ** 3 / t / 1e9, "times_s": times}
+
+
+def matmul_rates(config, obs_dim: int, action_dim: int, calls: int, per_shape: bool) -> dict[str, Any]:
+    records = matmuls(config, obs_dim, action_dim)
+    out = {"all": time_matmul_set(records, calls),
+           "forward_only": time_matmul_set([r for r in records if r.kind == "fwd"], calls)}
+    if per_shape:
+        counts: Counter = Counter()
+        for r in records:
+            counts[(r.m, r.k, r.n)] += r.count
+        shapes = []
+        for (m, k, n), c in sorted(counts.items(), key=lambda kv: -2 * kv[0][0] * kv[0][1] * kv[0][2] * kv[1]):
+            s = time_shape_sequential(m, k, n, max(3, calls // 2))
+            s["count_per_update"] = c
+            shapes.append(s)
+        out["per_shape"] = shapes
+        # One update's matmuls run one after another at their own shapes' rates.
+        out["sequential_estimate_s"] = sum(s["seconds_per_matmul"] * s["count_per_update"] for s in shapes)
+    return out
+
+
+# ------------------------------------------------------------------------- (c) update timing
+
+
+def build_update(config, obs_dim: int, action_dim: int):
+    """The agent, a compiled ``jax.jit(agent.update)`` (state and replay donated, as inside the
+    training scan) and its inputs: a fresh agent and a replay buffer filled to capacity."""
+    import jax
+
+    from dmlac_jax.agents import make_agent
+
+    low = [-1.0] * action_dim
+    high = [1.0] * action_dim
+    if obs_dim == 3 and action_dim == 1:  # Pendulum's torque range
+        low, high = [-2.0], [2.0]
+    agent = make_agent(config, obs_dim, low, high)
+    state = agent.init(jax.random.PRNGKey(0))
+    replay = C.filled_replay(agent)
+    key = jax.random.PRNGKey(1)
+    t = time.perf_counter()
+    lowered = jax.jit(agent.update, donate_argnums=(0, 1)).lower(state, replay, key)
+    compiled = lowered.compile()
+    compile_s = time.perf_counter() - t
+    return agent, compiled, state, replay, compile_s
+
+
+def time_update(compiled, state, replay, calls: int) -> dict[str, Any]:
+    import jax
+
+    key = jax.random.PRNGKey(2)
+    times = []
+    for i in range(calls + 2):  # two warm-up calls
+        key, k = jax.random.split(key)
+        t = time.perf_counter()
+        state, replay, metrics = compiled(state, replay, k)
+        jax.block_until_ready((state, replay, metrics))
+        if i >= 2:
+            times.append(time.perf_counter() - t)
+    finite = all(bool(jax.numpy.isfinite(v)) for v in metrics.values())
+    return {"times_s": times, "median_s": C.median(times), "metrics_finite": finite}
+
+
+def time_replay_only(agent, calls: int) -> dict[str, Any]:
+    """The replay work of U updates alone: per update, each stream draws a minibatch (sum-tree
+    descent + gather) and writes back B new priorities (sum-tree refresh); uniform replay draws one
+    minibatch (DMLAC shares it) and writes nothing."""
+    import jax
+    import jax.numpy as jnp
+
+    from dmlac_jax.agents.common import draw
+
+    c = agent.config
+    buffer = agent.replay_buffer
+    streams = list(range(buffer.num_streams)) if agent.prioritized else [None]
+
+    def one(replay, key):
+        total = jnp.zeros(())
+        for stream, k in zip(streams, jax.random.split(key, len(streams))):
+            sample = draw(buffer, replay, k, c.batch_size, stream, c.per_beta)
+            errors = jnp.sum(sample.batch.obs, -1) + sample.batch.reward  # consume the gathered batch
+            total = total + jnp.sum(errors * sample.weights)
+            if stream is not None:
+                replay = buffer.update_priorities(replay, stream, sample.indices, errors)
+        return replay, total
+
+    def scan(replay, key):
+        return jax.lax.scan(one, replay, jax.random.split(key, c.updates_per_step))
+
+    replay = C.filled_replay(agent)
+    f = jax.jit(scan, donate_argnums=(0,)).lower(replay, jax.random.PRNGKey(0)).compile()
+    key = jax.random.PRNGKey(3)
+    times = []
+    for i in range(calls + 2):
+        key, k = jax.random.split(key)
+        t = time.perf_counter()
+        replay, total = f(replay, k)
+        jax.block_until_ready((replay, total))
+        if i >= 2:
+            times.append(time.perf_counter() - t)
+    return {"times_s": times, "median_s": C.median(times), "streams": len(streams) if agent.prioritized else 0}
+
+
+# ------------------------------------------------------------------------------------- main
+
+
+def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_dim: int,
+                    args) -> dict[str, Any]:
+    config = variant_config(name, overrides)
+    u = config.updates_per_step
+    terms = update_flops(config, obs_dim, action_dim)
+    total = sum(terms.values())
+    mm = matmul_flops(config, obs_dim, action_dim)
+    agent, compiled, state, replay, compile_s = build_update(config, obs_dim, action_dim)
+    xla = xla_cost_flops(compiled)
+    hs = hlo_stats(compiled.as_text())
+    timing = time_update(compiled, state, replay, args.calls)
+    per_update = timing["median_s"] / u
+    out = {
+        "variant": name, "config": config.to_dict(), "obs_dim": obs_dim, "action_dim": action_dim,
+        "params": param_counts(config, obs_dim, action_dim), "terms": terms, "analytic_total": total,
+        "analytic_matmul": mm, "compile_s": compile_s,
+        "xla": {
+            "cost_analysis_flops": xla,
+            "cost_analysis_flops_div_U": xla / u,
+            "hlo_dot_flops_per_update": hs["dot_flops"] / u,
+            "hlo_dot_flops_loop_bodies_once": hs["dot_flops_once"],
+            "hlo_non_dot_flops_once": xla - hs["dot_flops_once"],
+            "hlo_dots": hs["dots"],
+            "hlo_dot_flops_by_category_per_update": {k: v / u for k, v in hs["dot_flops_by_category"].items()},
+            "unknown_trip_counts": hs["unknown_trip_counts"],
+        },
+        "hlo_ops_per_update": {k: v / u for k, v in hs["executed_ops"].items()},
+        "hlo_ops_per_update_total": hs["executed_ops_total"] / u,
+        "while_loops": hs["while_loops"],
+        "timing": {**timing, "per_update_s": per_update, "achieved_gflops": total / per_update / 1e9},
+    }
+    if not args.skip_replay:
+        out["replay_only"] = time_replay_only(agent, args.calls)
+        out["replay_only"]["per_update_s"] = out["replay_only"]["median_s"] / u
+    if not args.skip_matmul:
+        rates = matmul_rates(config, obs_dim, action_dim, args.calls, per_shape=not args.no_per_shape)
+        out["matmul_rates"] = rates
+        rate = mm / rates["all"]["median_s"]  # FLOP/s on this update's shapes
+        out["roofline"] = {
+            "same_shapes_gflops": rate / 1e9,
+            "matmul_time_per_update_s": rates["all"]["median_s"],
+            "roofline_fraction": (total / per_update) / rate,
+            "matmul_share_of_update_time": rates["all"]["median_s"] / per_update,
+        }
+        if "sequential_estimate_s" in rates:
+            out["roofline"]["sequential_matmul_time_per_update_s"] = rates["sequential_estimate_s"]
+    return out
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    out = {}
+    for item in items:
+        k, sep, v = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects key=value, got {item!r}")
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+        if isinstance(out[k], list):
+            out[k] = tuple(out[k])
+    return out
+
+
+def report(results: list[dict[str, Any]], reference: dict[str, Any] | None) -> str:
+    lines, seen = [], set()
+    for r in results:
+        c = r["config"]
+        key = (c["algo"], c["n_step"])
+        if key in seen:  # the analytic count does not depend on the replay kind
+            continue
+        seen.add(key)
+        lines.append(f"\n=== analytic FLOPs of one update: {c['algo']} n_step={c['n_step']} (B={c['batch_size']}, "
+                     f"obs={r['obs_dim']}, act={r['action_dim']}, params={sum(r['params'].values()):,}) ===")
+        lines.append(analytic_table(_cfg(r), r["obs_dim"], r["action_dim"])[0])
+    lines.append("\n--- (a) analytic vs XLA, FLOPs per update ---")
+    rows = []
+    for r in results:
+        x = r["xla"]
+        rows.append([r["variant"], C.fmt(r["analytic_total"] / 1e6), C.fmt(r["analytic_matmul"] / 1e6),
+                     C.fmt(x["hlo_dot_flops_per_update"] / 1e6),
+                     f"{x['hlo_dot_flops_per_update'] / r['analytic_matmul']:.3f}",
+                     C.fmt(x["cost_analysis_flops"] / 1e6), C.fmt(x["cost_analysis_flops_div_U"] / 1e6),
+                     f"{x['cost_analysis_flops'] / r['analytic_total']:.3f}"])
+    lines.append(C.format_table(["variant", "analytic MF", "analytic matmul MF", "HLO dots/U MF", "dots/matmul",
+                                 "cost_analysis MF", "cost_analysis/U MF", "cost_analysis/analytic"], rows))
+    lines.append("cost_analysis counts each while-loop body once (the U-update scan and the n-step imagination"
+                 "\nscan), so it is ~one update, not U; its excess over the analytic count is elementwise work"
+                 "\n(activations, biases, losses, replay). 'HLO dots/U' weights loop bodies by trip count.")
+
+    lines.append("\n--- (b) matmul rates on this machine ---")
+    if reference:
+        lines.append(f"reference {reference['size']}^3 f32 matmul: {reference['gflops']:.1f} GFLOP/s "
+                     f"({reference['median_s'] * 1e3:.2f} ms)")
+    rows = []
+    for r in results:
+        m = r.get("matmul_rates")
+        if not m:
+            continue
+        seq = m.get("sequential_estimate_s")
+        rows.append([r["variant"], m["all"]["matmuls"], C.fmt(m["all"]["gflops"]), C.fmt(m["forward_only"]["gflops"]),
+                     C.fmt(m["all"]["median_s"] * 1e3),
+                     C.fmt(seq * 1e3) if seq else "-",
+                     C.fmt(r["analytic_matmul"] / seq / 1e9) if seq else "-"])
+    if rows:
+        lines.append(C.format_table(["variant", "matmuls", "same-shapes GF/s", "fwd-only GF/s",
+                                     "matmul ms/update", "sequential ms/update", "sequential GF/s"], rows))
+        lines.append("same-shapes: all matmuls of one update in one jitted call (independent, so XLA may overlap"
+                     "\nthem); sequential: each distinct shape timed alone in a loop, summed over the update.")
+        shown = [r for r in results if r.get("matmul_rates", {}).get("per_shape")]
+        if shown:
+            r = shown[0]
+            lines.append(f"\nper-shape rates ({r['variant']}; sorted by FLOPs per update):")
+            rows = [[f"[{s['m']},{s['k']}]x[{s['k']},{s['n']}]", s["count_per_update"],
+                     C.fmt(s["seconds_per_matmul"] * 1e6), C.fmt(s["gflops"])] for s in r["matmul_rates"]["per_shape"]]
+            lines.append(C.format_table(["shape", "per update", "us each", "GF/s"], rows))
+
+    lines.append("\n--- (c) measured jax.jit(agent.update), 1 seed, filled replay, donated buffers ---")
+    rows = []
+    for r in results:
+        t, rf = r["timing"], r.get("roofline", {})
+        ro = r.get("replay_only")
+        rows.append([r["variant"], C.fmt(r["compile_s"]), C.fmt(r["analytic_total"] / 1e6),
+                     C.fmt(t["per_update_s"] * 1e3), C.fmt(t["achieved_gflops"]),
+                     C.fmt(rf.get("same_shapes_gflops")), f"{rf['roofline_fraction']:.3f}" if rf else "-",
+                     C.fmt(rf["matmul_time_per_update_s"] * 1e3) if rf else "-",
+                     C.fmt(ro["per_update_s"] * 1e3) if ro else "-",
+                     C.fmt(r["hlo_ops_per_update_total"])])
+    lines.append(C.format_table(["variant", "compile s", "MFLOP/update", "ms/update", "achieved GF/s",
+                                 "same-shapes GF/s", "roofline frac", "matmul-only ms", "replay-only ms",
+                                 "HLO ops/update"], rows))
+
+    lines.append("\n--- where the time of one update goes (ms) ---")
+    rows = []
+    for r in results:
+        per = r["timing"]["per_update_s"] * 1e3
+        mm = r["roofline"]["matmul_time_per_update_s"] * 1e3 if "roofline" in r else None
+        rp = r["replay_only"]["per_update_s"] * 1e3 if "replay_only" in r else None
+        rest = per - (mm or 0) - (rp or 0)
+        rows.append([r["variant"], C.fmt(per), C.fmt(mm), C.fmt(rp), C.fmt(rest)])
+    lines.append(C.format_table(["variant", "measured", "matmuls (same shapes)", "replay (sum tree, gathers)",
+                                 "rest (elementwise, Adam, dispatch)"], rows))
+    by_name = {r["variant"]: r for r in results}
+    for a, b, what in (("dmlac1", "dmlac1-uniform", "prioritized - uniform (DMLAC n=1)"),
+                       ("dmlac5", "dmlac5-uniform", "prioritized - uniform (DMLAC n=5)"),
+                       ("ddpg", "ddpg-uniform", "prioritized - uniform (DDPG)"),
+                       ("dmlac5", "dmlac1", "n_step 5 - n_step 1 (prioritized)")):
+        if a in by_name and b in by_name:
+            d = (by_name[a]["timing"]["per_update_s"] - by_name[b]["timing"]["per_update_s"]) * 1e3
+            lines.append(f"{what}: {d:+.3f} ms/update")
+    for r in results[:1]:
+        top = list(r["hlo_ops_per_update"].items())[:10]
+        lines.append(f"\ntop executed HLO ops per update ({r['variant']}): "
+                     + ", ".join(f"{k} {v:.0f}" for k, v in top))
+
+    lines.append(f"\n--- thesis protocol: {PROTOCOL['seeds']} seeds x ({PROTOCOL['total_steps']} - "
+                 f"{PROTOCOL['learning_starts']}) steps x U={PROTOCOL['updates_per_step']} = {PROTOCOL_UPDATES:,} updates ---")
+    rows = []
+    for r in results:
+        flops = r["analytic_total"] * PROTOCOL_UPDATES
+        measured = r["timing"]["per_update_s"] * PROTOCOL_UPDATES
+        roof = flops / (r["roofline"]["same_shapes_gflops"] * 1e9) if "roofline" in r else None
+        peak = flops / (reference["gflops"] * 1e9) if reference else None
+        rows.append([r["variant"], C.fmt(flops / 1e12), C.fmt(measured), C.fmt(roof), C.fmt(peak)])
+    lines.append(C.format_table(["variant", "TFLOP", "measured s (1-seed rate)", "roofline s (same shapes)",
+                                 "s at 1024^3 rate"], rows))
+    lines.append("measured = updates x the 1-seed time per update (updates only: no env steps, acting or storing).")
+    return "\n".join(lines)
+
+
+def _cfg(r):
+    from dmlac_jax import Config
+
+    return Config.from_dict(r["config"])
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--variants", default=",".join(DEFAULT_VARIANTS),
+                   help="comma list of <ddpg|dmlac<n>>[-uniform] (default: %(default)s)")
+    p.add_argument("--env", default="pendulum", choices=sorted(ENV_DIMS),
+                   help="observation/action sizes to use (default: %(default)s = 3/1)")
+    p.add_argument("--calls", type=int, default=20, help="timed calls per measurement (default: %(default)s)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a Config field (JSON values), e.g. --set batch_size=64")
+    p.add_argument("--skip-matmul", action="store_true", help="skip part (b)")
+    p.add_argument("--no-per-shape", action="store_true", help="skip the per-shape matmul rates")
+    p.add_argument("--skip-replay", action="store_true", help="skip the replay-only micro-benchmark")
+    p.add_argument("--json", default=None, help="write all raw results here")
+    args = p.parse_args(argv)
+    if args.calls < 1:
+        p.error("--calls must be >= 1")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import jax  # noqa: F401  (after argparse, so --help is fast)
+
+    overrides = _parse_set(args.set)
+    obs_dim, action_dim = ENV_DIMS[args.env]
+    t0 = time.perf_counter()
+    reference = None if args.skip_matmul else reference_matmul(args.calls)
+    results = []
+    for name in [v.strip() for v in args.variants.split(",") if v.strip()]:
+        print(f"... {name}", flush=True)
+        results.append(analyse_variant(name, overrides, obs_dim, action_dim, args))
+    print(report(results, reference))
+    payload = {"benchmark": "roofline", "machine": C.machine_info(), "args": vars(args),
+               "total_wall_s": time.perf_counter() - t0, "protocol": {**PROTOCOL, "updates": PROTOCOL_UPDATES},
+               "reference_matmul": reference, "results": results}
+    if args.json:
+        C.write_json(args.json, payload)
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

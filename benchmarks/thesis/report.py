@@ -1,0 +1,323 @@
+#!/usr/bin/env python
+"""Write ``docs/RESULTS.md`` from the experiment directories ``benchmarks/thesis/run.py`` wrote.
+
+Usage::
+
+    python benchmarks/thesis/report.py [--results-root docs/results] [--out docs/RESULTS.md]
+
+One section per experiment (in the order of ``spec.ORDER``): the command that produced it, a
+table of the headline metric over seeds (mean, IQM, bootstrap 95% CI of the mean, min, max) with
+the thesis' reference figure and the wall time, the experiment's extra measurements and its
+figures. An experiment or variant without results says "not run"; no number is ever filled in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.util
+import json
+import os
+import sys
+from typing import Any
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _sibling(name: str):
+    full = f"_dmlac_thesis_{name}"
+    if full not in sys.modules:
+        spec_ = importlib.util.spec_from_file_location(full, os.path.join(_HERE, f"{name}.py"))
+        module = importlib.util.module_from_spec(spec_)
+        sys.modules[full] = module
+        spec_.loader.exec_module(module)
+    return sys.modules[full]
+
+
+spec = _sibling("spec")
+
+REPO_ROOT = os.path.dirname(os.path.dirname(_HERE))
+DEFAULT_RESULTS_ROOT = os.path.join(REPO_ROOT, "docs", "results")
+DEFAULT_OUT = os.path.join(REPO_ROOT, "docs", "RESULTS.md")
+NOT_RUN = "not run"
+
+
+def fmt(x: float | None, digits: int | None = None) -> str:
+    """``-5,812`` for large magnitudes, ``-36.4`` / ``0.123`` for small ones; "—" for None."""
+    if x is None:
+        return "—"
+    x = float(x)
+    if digits is not None:
+        return f"{x:,.{digits}f}"
+    a = abs(x)
+    if a >= 1000:
+        return f"{x:,.0f}"
+    if a >= 100:
+        return f"{x:.0f}"
+    if a >= 1:
+        return f"{x:.1f}"
+    return f"{x:.3g}"
+
+
+def fmt_seconds(s: float | None) -> str:
+    if s is None:
+        return "—"
+    if s < 120:
+        return f"{s:.0f} s"
+    if s < 7200:
+        return f"{s / 60:.1f} min"
+    return f"{s / 3600:.2f} h"
+
+
+def _row(cells: list[str]) -> str:
+    return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return [_row(header), _row(["---"] * len(header)), *(_row(r) for r in rows)]
+
+
+def _default_command(name: str) -> str:
+    return f"python benchmarks/thesis/run.py {name} --seeds 5"
+
+
+def _metric_cells(m: dict[str, Any] | None) -> list[str]:
+    if not m:
+        return [NOT_RUN, "", "", "", ""]
+    return [fmt(m["mean"]), fmt(m["iqm"]), f"[{fmt(m['ci_low'])}, {fmt(m['ci_high'])}]", fmt(m["min"]),
+            fmt(m["max"])]
+
+
+def _reference(exp, key: str) -> str:
+    if not exp.reference or key not in exp.reference:
+        return "—"
+    return f"≈ {fmt(exp.reference[key])}"
+
+
+def _load_experiment(results_root: str, name: str) -> dict[str, Any] | None:
+    path = os.path.join(results_root, name, "experiment.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def _settings_warning(data: dict[str, Any]) -> str | None:
+    bits = []
+    if data.get("quick"):
+        bits.append("`--quick` (tiny networks, few updates: a smoke test)")
+    if data.get("steps_option") is not None:
+        bits.append(f"`--steps {data['steps_option']}` (shortened)")
+    if data.get("num_seeds") not in (None, 5):
+        bits.append(f"{data['num_seeds']} seed(s) instead of 5")
+    if not bits:
+        return None
+    return ("**Not the thesis protocol:** run with " + ", ".join(bits)
+            + "; these numbers are not comparable with the thesis'.")
+
+
+def _main_table(exp, data: dict[str, Any] | None) -> list[str]:
+    header = ["variant", "seeds × steps", "mean", "IQM", "95% CI (mean)", "min", "max", "thesis (mean of 5)",
+              "wall time"]
+    rows = []
+    for v in exp.variants:
+        e = (data or {}).get("variants", {}).get(v.key) or {}
+        metric = (e.get("metrics") or {}).get(e.get("headline_metric", ""))
+        if metric:
+            size = f"{metric['n']} × {e.get('total_steps', '?'):,}"
+            rows.append([v.label, size, *_metric_cells(metric), _reference(exp, v.key),
+                         fmt_seconds(e.get("wall_seconds"))])
+        else:
+            status = e.get("status") or NOT_RUN
+            status = NOT_RUN if status in ("not run", None) else status
+            rows.append([v.label, "—", status, "", "", "", "", _reference(exp, v.key), "—"])
+    return _table(header, rows)
+
+
+def _extra_episodic(data: dict[str, Any]) -> list[str]:
+    rows = []
+    for key, e in data["variants"].items():
+        if "first_episode_steps" not in e:
+            continue
+        per_seed = ", ".join("not finished" if x is None else str(x) for x in e["first_episode_steps"])
+        rows.append([e["label"], f"{e['first_episode_finished']}/{len(e['first_episode_steps'])}",
+                     fmt(e.get("first_episode_steps_mean")), per_seed])
+    if not rows:
+        return []
+    lines = ["", "Steps to finish the first episode (mean over the seeds that finished one):", "",
+             *_table(["variant", "seeds that finished", "mean steps", "per seed"], rows)]
+    diff = data.get("first_episode_ddpg_minus_dmlac")
+    if diff is not None:
+        lines += ["", f"DDPG needed {fmt(diff)} more steps than DMLAC on average (thesis: about 400)."]
+    return lines
+
+
+def _extra_mountaincar(data: dict[str, Any]) -> list[str]:
+    rows = []
+    for key, e in data["variants"].items():
+        if "seeds_reaching_goal" not in e:
+            continue
+        firsts = ", ".join("never" if x is None else str(x) for x in e["first_goal_step"])
+        rows.append([e["label"], f"{e['seeds_reaching_goal']}/{len(e['first_goal_step'])}",
+                     ", ".join(str(n) for n in e["num_episodes"]), firsts])
+    if not rows:
+        return []
+    return ["", "Reaching the goal (a terminated episode):", "",
+            *_table(["variant", "seeds reaching the goal", "episodes per seed", "step of the first goal per seed"],
+                    rows)]
+
+
+def _extra_transfer(data: dict[str, Any]) -> list[str]:
+    rows = []
+    for key, e in data["variants"].items():
+        m = e.get("metrics") or {}
+        t, s = m.get("phase2_cumulative_reward"), m.get("scratch_cumulative_reward")
+        if not t and not s:
+            continue
+        p1 = m.get("phase1_cumulative_reward")
+        gain = fmt(t["mean"] - s["mean"]) if t and s else "—"
+        rows.append([e["label"], fmt(p1["mean"]) if p1 else "—",
+                     f"{fmt(t['mean'])} (IQM {fmt(t['iqm'])})" if t else NOT_RUN,
+                     f"{fmt(s['mean'])} (IQM {fmt(s['iqm'])}) [{fmt(s['ci_low'])}, {fmt(s['ci_high'])}]"
+                     if s else NOT_RUN, gain,
+                     " + ".join(fmt_seconds(x) for x in e.get("phase_wall_seconds", [])) or "—"])
+    if not rows:
+        return []
+    return ["", "Second target, transfer against learning it from scratch for as many steps (mean over seeds):", "",
+            *_table(["variant", "phase 1 cumulative", "phase 2 (transfer)", "from scratch, 95% CI",
+                     "transfer − scratch", "wall time (phase 1 + 2)"], rows)]
+
+
+def _extra_gym(data: dict[str, Any]) -> list[str]:
+    lines = []
+    rows = []
+    for key, e in data["variants"].items():
+        ev = e.get("eval")
+        if not ev or not ev.get("steps"):
+            continue
+        curve = ", ".join(f"{s:,}: {fmt(sum(r) / len(r))}" for s, r in zip(ev["steps"], ev["returns"]))
+        train = (e.get("metrics") or {}).get("final_cumulative_reward")
+        rows.append([e["label"], curve, fmt(train["mean"]) if train else "—", fmt_seconds(ev.get("eval_seconds"))])
+    if rows:
+        lines += ["", "Deterministic evaluation during training (mean return over seeds at each step), and the "
+                      "cumulative training reward:", "",
+                  *_table(["variant", "step: mean evaluation return", "cumulative training reward",
+                           "evaluation time (excluded from wall time)"], rows)]
+    return lines
+
+
+GYM_PROTOCOL_NOTE = (
+    "Protocol: the pure-JAX port of `Pendulum-v1` with Gymnasium's 200-step time limit "
+    "(`time_limit=\"standard\"`; truncation bootstraps), one run of 10,000 steps per variant with the "
+    "thesis' Pendulum settings (ε-greedy over the whole run, B = 256, U = 10, γ = 0.9). Every 1,000 steps the "
+    "greedy policy of each seed is evaluated with `dmlac_jax.evaluate` for 10 episodes of the real "
+    "Gymnasium `Pendulum-v1` (evaluation seeds 10,000 + seed). The library has no evaluation hook, so the "
+    "runner evaluates the agent that `train` is about to checkpoint (it wraps `dmlac_jax.checkpoint.save` "
+    "for the duration of the call); training itself is untouched, and the evaluation time is excluded "
+    "from the wall time.")
+
+
+EXTRAS = {"pendulum-episodic": _extra_episodic, "mountaincar": _extra_mountaincar,
+          "reacher-transfer": _extra_transfer, "gym-protocol": _extra_gym}
+
+
+def render(results_root: str = DEFAULT_RESULTS_ROOT, out_path: str = DEFAULT_OUT) -> str:
+    """The Markdown text of the results file (links relative to ``out_path``'s directory)."""
+    out_dir = os.path.dirname(os.path.abspath(out_path))
+    lines = [
+        "# Results: the thesis' experiments",
+        "",
+        f"Generated by `python benchmarks/thesis/report.py` from `{_display_path(results_root)}/*/experiment.json` "
+        "(written by `benchmarks/thesis/run.py`); do not edit by hand.",
+        "",
+        "The measure is the thesis' (section 6.2): the cumulative reward, the sum of every reward received from "
+        "the first step, at the end of the run, for each seed. Over the seeds we report the mean, the "
+        "interquartile mean (IQM: the mean of the middle 50 %, `floor(n/4)` values cut at each end, as "
+        "rliable does; for 5 seeds the mean of the middle three) and a 95% percentile-bootstrap confidence "
+        "interval of the mean (10,000 resamples of the seeds, fixed RNG seed; with 5 seeds it only shows the "
+        "spread). The thesis' numbers are the 5-run means read off its figures, so they are approximate. "
+        "Wall time is the time spent in `train` over every invocation (compilation included) on the machine "
+        "that ran it.",
+        "",
+        "| experiment | thesis figure | status | updated |",
+        "| --- | --- | --- | --- |",
+    ]
+    sections = []
+    for name in spec.ORDER:
+        exp = spec.EXPERIMENTS[name]
+        data = _load_experiment(results_root, name)
+        if data is None:
+            status = NOT_RUN
+        else:
+            states = [(data["variants"].get(v.key) or {}).get("status", NOT_RUN) for v in exp.variants]
+            status = "complete" if all(s == "complete" for s in states) else \
+                "partial (" + ", ".join(f"{v.key}: {s}" for v, s in zip(exp.variants, states)) + ")"
+            if data.get("quick") or data.get("steps_option") is not None:
+                status += " — shortened/quick settings"
+        lines.append(_row([f"[{exp.title}](#{_anchor(exp.title)})", exp.thesis_figure or "—", status,
+                           (data or {}).get("updated", "—")]))
+
+        sec = ["", f"## {exp.title}", ""]
+        command = (data or {}).get("command") or _default_command(name)
+        sec += [("Command: " if data else "Command (not run yet): ") + f"`{command}`", ""]
+        if data:
+            warn = _settings_warning(data)
+            if warn:
+                sec += [warn, ""]
+        if name == "gym-protocol":
+            sec += [GYM_PROTOCOL_NOTE, ""]
+        sec += [f"Headline: {exp.headline}" + (f" (thesis figure {exp.thesis_figure})." if exp.thesis_figure
+                                                else "."), ""]
+        sec += _main_table(exp, data)
+        if exp.reference_note:
+            sec += ["", exp.reference_note[0].upper() + exp.reference_note[1:] + "."]
+        if data:
+            sec += EXTRAS.get(name, lambda d: [])(data)
+            for note in data.get("notes", []):
+                sec += ["", f"Note: {note}."]
+            for failure in data.get("failures", []):
+                sec += ["", f"**Failed:** {failure}"]
+            figures = data.get("figures", {})
+            if figures:
+                sec += ["", "Figures:", ""]
+                for key, fname in figures.items():
+                    rel = os.path.relpath(os.path.join(results_root, name, fname), out_dir)
+                    sec += [f"![{name}: {key.replace('_', ' ')}]({rel})", ""]
+        sections += sec
+    lines += sections
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _display_path(path: str) -> str:
+    path = os.path.abspath(path)
+    return os.path.relpath(path, REPO_ROOT) if path.startswith(REPO_ROOT + os.sep) else path
+
+
+def _anchor(title: str) -> str:
+    """GitHub's heading anchor: lower case, punctuation dropped, spaces to hyphens."""
+    keep = [c for c in title.lower() if c.isalnum() or c in " -_"]
+    return "".join(keep).replace(" ", "-")
+
+
+def write(results_root: str = DEFAULT_RESULTS_ROOT, out_path: str = DEFAULT_OUT) -> str:
+    text = render(results_root, out_path)
+    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
+    tmp = out_path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, out_path)
+    return out_path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="report.py", description="Write docs/RESULTS.md from docs/results/*/.")
+    p.add_argument("--results-root", default=DEFAULT_RESULTS_ROOT)
+    p.add_argument("--out", default=DEFAULT_OUT)
+    args = p.parse_args(argv)
+    path = write(os.path.abspath(args.results_root), os.path.abspath(args.out))
+    print(f"wrote {path} ({datetime.datetime.now().astimezone().isoformat(timespec='seconds')})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,843 @@
+#!/usr/bin/env python
+"""Run the thesis experiments (Kuna 2017, chapter 6) and write their results.
+
+Usage::
+
+    python benchmarks/thesis/run.py EXPERIMENT [--seeds N] [--steps N] [--quick] [--force]
+                                    [--out-root DIR] [--variants a,b] [--no-progress] [--dry-run]
+
+EXPERIMENT is one of ``pendulum``, ``pendulum-episodic``, ``mountaincar``, ``reacher``,
+``reacher-transfer``, ``gym-protocol`` or ``all`` (every one of them, in that order).
+
+Every variant of an experiment (DMLAC 1-step, multi-step DMLAC, DDPG) is one ``train`` call with
+``num_seeds`` seeds vmapped together, checkpointed to ``<run dir>/checkpoint`` after every chunk.
+Rerunning the same command resumes an interrupted variant and skips a finished one (``--force``
+deletes the experiment's selected run directories and starts them afresh). Output, under
+``--out-root`` (default ``docs/results``)::
+
+    <experiment>/
+        <variant>/            one run directory per variant (dmlac_jax.results_io.save_run), plus
+                              runner.json (status, the config, wall time of every invocation)
+        summary.csv           per variant and metric: mean / IQM / bootstrap 95% CI / min / max over seeds
+        experiment.json       the same with per-seed values, extras, the command, figure names
+        *.png                 the experiment's figures
+
+``--steps N`` replaces the experiment's length (per phase for reacher-transfer) and scales every
+phase's ``total_steps`` (and the transfer's step offset and epsilon horizon, and gym-protocol's
+evaluation interval) by ``N / length``. ``--quick`` swaps in tiny networks (16 units), B = 16,
+U = 1, a 5,000-transition replay and a learning start of at most a quarter of the run: a smoke
+test of the pipeline, whose numbers mean nothing. ``python benchmarks/thesis/report.py`` turns the
+results into ``docs/RESULTS.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import datetime
+import importlib.util
+import json
+import os
+import shlex
+import shutil
+import sys
+import time
+import types
+from typing import Any
+
+import numpy as np
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _sibling(name: str):
+    """Import ``benchmarks/thesis/<name>.py`` under a private module name (no package needed)."""
+    full = f"_dmlac_thesis_{name}"
+    if full not in sys.modules:
+        spec_ = importlib.util.spec_from_file_location(full, os.path.join(_HERE, f"{name}.py"))
+        module = importlib.util.module_from_spec(spec_)
+        sys.modules[full] = module
+        spec_.loader.exec_module(module)
+    return sys.modules[full]
+
+
+spec = _sibling("spec")
+stats = _sibling("stats")
+
+REPO_ROOT = os.path.dirname(os.path.dirname(_HERE))
+DEFAULT_OUT_ROOT = os.path.join(REPO_ROOT, "docs", "results")
+RUNNER_FILE = "runner.json"
+EXPERIMENT_FILE = "experiment.json"
+SUMMARY_CSV = "summary.csv"
+EVALS_FILE = "evals.json"
+
+# --quick: a smoke test of the whole pipeline in seconds. Learning starts early enough to update.
+QUICK = dict(policy_hidden=(16, 16), value_hidden=(16, 16), embed_dim=16, sa_hidden=(16,), batch_size=16,
+             updates_per_step=1, replay_capacity=5_000)
+# Config fields that may differ between the invocation that started a run and one that resumes it
+# (with the library's own list, dmlac_jax.checkpoint._RESUMABLE_DIFFERENCES).
+RESUMABLE = {"progress", "chunk_size", "num_devices"}
+
+
+class RunnerError(RuntimeError):
+    """A run directory holds something this command cannot continue (a different config, ...)."""
+
+
+@dataclasses.dataclass
+class Options:
+    seeds: int = 5
+    steps: int | None = None
+    quick: bool = False
+    force: bool = False
+    out_root: str = DEFAULT_OUT_ROOT
+    progress: bool = True
+    variants: tuple[str, ...] | None = None
+    seed: int = 0
+    eval_episodes: int | None = None  # gym-protocol; None: spec.GYM_EVAL_EPISODES (2 with --quick)
+    dry_run: bool = False
+
+
+# ------------------------------------------------------------------------------------ helpers
+
+
+def _now() -> str:
+    return datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+
+
+def _read_json(path: str) -> Any:
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def _write_json(path: str, obj: Any) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, ensure_ascii=False)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def _log(msg: str) -> None:
+    print(f"[thesis] {msg}", file=sys.stderr, flush=True)
+
+
+def scale_factor(exp, opts: Options) -> float:
+    return 1.0 if opts.steps is None else opts.steps / exp.steps
+
+
+def scaled(n: int, factor: float) -> int:
+    return max(1, int(round(n * factor)))
+
+
+def command_for(name: str, opts: Options) -> str:
+    """The canonical command that (re)produces experiment ``name`` with these options."""
+    parts = ["python", "benchmarks/thesis/run.py", name, "--seeds", str(opts.seeds)]
+    if opts.steps is not None:
+        parts += ["--steps", str(opts.steps)]
+    if opts.quick:
+        parts.append("--quick")
+    if opts.seed:
+        parts += ["--seed", str(opts.seed)]
+    if opts.eval_episodes is not None and name == "gym-protocol":
+        parts += ["--eval-episodes", str(opts.eval_episodes)]
+    if os.path.abspath(opts.out_root) != os.path.abspath(DEFAULT_OUT_ROOT):
+        root = os.path.relpath(opts.out_root, REPO_ROOT) if os.path.abspath(opts.out_root).startswith(REPO_ROOT) \
+            else opts.out_root
+        parts += ["--out-root", root]
+    return shlex.join(parts)
+
+
+# ---------------------------------------------------------------------------------- configs
+
+
+def build_config(preset: str, variant, opts: Options, *, total_steps: int, **extra):
+    """``Config.preset(preset)`` with the variant's fields, the options and ``extra`` applied."""
+    from dmlac_jax import Config
+
+    fields = dict(variant.overrides, num_seeds=opts.seeds, seed=opts.seed, total_steps=total_steps,
+                  progress=opts.progress)
+    fields.update(extra)
+    if opts.quick:
+        fields.update(QUICK)
+    config = Config.preset(preset, **fields)
+    if opts.quick:
+        config = config.replace(learning_starts=max(4, min(config.learning_starts, config.total_steps // 4)))
+    return config
+
+
+def standard_config(exp, variant, opts: Options):
+    return build_config(exp.preset, variant, opts, total_steps=scaled(exp.steps, scale_factor(exp, opts)))
+
+
+def transfer_configs(exp, variant, opts: Options):
+    """(phase 1, phase 2, from-scratch) configs of reacher-transfer."""
+    from dmlac_jax.config import REACHER_TARGET_BOTTOM_RIGHT, REACHER_TARGET_UPPER_LEFT
+
+    f = scale_factor(exp, opts)
+    p = scaled(exp.steps, f)
+    phase1 = build_config("reacher-transfer", variant, opts, total_steps=p, epsilon_horizon=2 * p,
+                          reacher_target=REACHER_TARGET_BOTTOM_RIGHT)
+    ls2 = spec.TRANSFER_PHASE2_LEARNING_STARTS
+    if opts.quick:
+        ls2 = max(4, min(ls2, p // 4))
+    phase2 = phase1.replace(reacher_target=REACHER_TARGET_UPPER_LEFT, step_offset=p, epsilon_horizon=2 * p,
+                            learning_starts=ls2, total_steps=p)
+    scratch = build_config("reacher", variant, opts, total_steps=p, reacher_target=REACHER_TARGET_UPPER_LEFT)
+    return phase1, phase2, scratch
+
+
+def gym_eval_every(exp, opts: Options) -> int:
+    return scaled(spec.GYM_EVAL_EVERY, scale_factor(exp, opts))
+
+
+def gym_config(exp, variant, opts: Options):
+    every = gym_eval_every(exp, opts)
+    return build_config(exp.preset, variant, opts, total_steps=scaled(exp.steps, scale_factor(exp, opts)),
+                        time_limit="standard", chunk_size=every)
+
+
+def gym_eval_steps(total_steps: int, every: int) -> list[int]:
+    steps = list(range(every, total_steps + 1, every))
+    if not steps or steps[-1] != total_steps:
+        steps.append(total_steps)
+    return steps
+
+
+# ------------------------------------------------------------------------------ one variant
+
+
+def _resumable_fields() -> set[str]:
+    from dmlac_jax import checkpoint as ckpt
+
+    return RESUMABLE | set(getattr(ckpt, "_RESUMABLE_DIFFERENCES", ()))
+
+
+def _config_diff(saved: dict[str, Any], config) -> list[str]:
+    mine, allowed = json.loads(config.to_json()), _resumable_fields()
+    return sorted(k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k) and k not in allowed)
+
+
+def variant_status(run_dir: str) -> str | None:
+    meta = _read_json(os.path.join(run_dir, RUNNER_FILE))
+    return None if meta is None else meta.get("status")
+
+
+def _check_run_dir(run_dir: str, config) -> dict[str, Any] | None:
+    """runner.json of ``run_dir`` if it was started by ``config``; RunnerError if by another one."""
+    meta = _read_json(os.path.join(run_dir, RUNNER_FILE))
+    saved = meta.get("config") if meta else None
+    if saved is None:
+        cfg = _read_json(os.path.join(run_dir, "config.json"))
+        saved = cfg
+    if saved is not None:
+        diff = _config_diff(saved, config)
+        if diff:
+            raise RunnerError(f"{run_dir} was produced by a different config (differing fields: {diff}); "
+                              "pass --force to delete it and start afresh, or use another --out-root")
+    return meta
+
+
+def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | None = None,
+                after_train=None) -> tuple[dict[str, Any], Any]:
+    """Train (or resume, or skip when finished) one variant into ``run_dir``.
+
+    Returns ``(runner metadata, TrainResult or None when skipped)``. The wall time of every
+    invocation (the ``train`` call: compilation, steps, checkpoints) is added to runner.json.
+    """
+    from dmlac_jax.results_io import CHECKPOINT_DIR, SUMMARY_FILE, save_run
+    from dmlac_jax.train import TrainingDiverged, train
+
+    meta = _check_run_dir(run_dir, config)
+    runner_path = os.path.join(run_dir, RUNNER_FILE)
+    if meta and meta.get("status") == "complete" and os.path.isfile(os.path.join(run_dir, SUMMARY_FILE)):
+        _log(f"{run_dir}: finished, skipped (--force to redo)")
+        return meta, None
+    meta = meta or {"sessions": []}
+    meta.update(config=config.to_dict(), status="running")
+    os.makedirs(run_dir, exist_ok=True)
+    _write_json(runner_path, meta)
+    checkpoint_dir = os.path.join(run_dir, CHECKPOINT_DIR)
+    session = {"started": _now(), "argv": sys.argv[:]}
+    _log(f"{run_dir}: training {config.algo} (n={config.n_step}) on {config.env}, "
+         f"{config.num_seeds} seed(s) x {config.total_steps} steps")
+    t0 = time.perf_counter()
+    try:
+        result = train(config, init=init, checkpoint_dir=checkpoint_dir, resume=True)
+        extra = after_train(result) if after_train is not None else {}
+    except (TrainingDiverged, KeyboardInterrupt) as e:
+        session.update(wall_seconds=time.perf_counter() - t0,
+                       outcome="diverged" if isinstance(e, TrainingDiverged) else "interrupted", error=str(e))
+        meta["sessions"].append(session)
+        meta["wall_seconds"] = sum(s.get("wall_seconds", 0.0) for s in meta["sessions"])
+        meta["status"] = session["outcome"]
+        if isinstance(e, TrainingDiverged):
+            meta["error"] = str(e)
+        _write_json(runner_path, meta)
+        raise
+    wall = time.perf_counter() - t0 - float(extra.get("excluded_seconds", 0.0))
+    save_run(result, run_dir, steps_run=result.steps_run, title=title)
+    session.update(wall_seconds=wall, compile_seconds=result.compile_seconds, run_seconds=result.run_seconds,
+                   steps_run=result.steps_run, outcome="complete", **{k: v for k, v in extra.items()})
+    meta["sessions"].append(session)
+    for key in ("wall_seconds", "compile_seconds", "run_seconds", "excluded_seconds"):
+        meta[key] = sum(float(s.get(key, 0.0) or 0.0) for s in meta["sessions"])
+    meta["status"] = "complete"
+    meta.pop("error", None)
+    meta["finished"] = _now()
+    _write_json(runner_path, meta)
+    _log(f"{run_dir}: done, final cumulative reward mean {float(result.rewards.sum(1).mean()):.6g}; "
+         f"this invocation {wall:.1f} s (compile {result.compile_seconds:.1f} s)")
+    return meta, result
+
+
+def restore_finished(run_dir: str, config):
+    """The TrainResult (with ``.agent``) of a finished run, from its complete checkpoint, without training."""
+    from dmlac_jax.results_io import CHECKPOINT_DIR
+    from dmlac_jax.train import train
+
+    checkpoint_dir = os.path.join(run_dir, CHECKPOINT_DIR)
+    if not os.path.isdir(checkpoint_dir):
+        raise RunnerError(f"{run_dir} is finished but its checkpoint/ is gone, so its agent cannot be restored; "
+                          "pass --force to retrain it")
+    _check_run_dir(run_dir, config)
+    result = train(config, checkpoint_dir=checkpoint_dir, resume=True)
+    if result.steps_run != 0:
+        raise RunnerError(f"restoring {checkpoint_dir} unexpectedly trained {result.steps_run} steps")
+    return result
+
+
+# ------------------------------------------------------------------- gym-protocol evaluation
+
+
+@contextlib.contextmanager
+def checkpoint_hook(checkpoint_dir: str, callback):
+    """Call ``callback(step, loop_state)`` every time ``train`` writes a checkpoint to ``checkpoint_dir``,
+    before it is written.
+
+    The library has no per-chunk hook; ``train`` calls ``dmlac_jax.checkpoint.save(dir, config,
+    states, t_done, logs)`` after every chunk, so this wraps that function for the duration of the
+    ``with`` block. Running the callback before the save keeps resuming sound: a chunk whose
+    evaluation was not recorded is never checkpointed, so a resumed run redoes it (bit-identical on
+    the JAX path) and evaluates it.
+    """
+    from dmlac_jax import checkpoint as ckpt
+
+    original = ckpt.save
+    target = os.path.abspath(checkpoint_dir)
+    calls = {"n": 0}
+
+    def save(directory, config, state, step, logs):
+        if os.path.abspath(directory) == target:
+            calls["n"] += 1
+            callback(int(step), state)
+        return original(directory, config, state, step, logs)
+
+    ckpt.save = save
+    try:
+        yield calls
+    finally:
+        ckpt.save = original
+
+
+class GymEvaluator:
+    """Deterministic evaluation in the Gymnasium env every ``every`` steps, persisted to evals.json."""
+
+    def __init__(self, run_dir: str, config, every: int, episodes: int, env_id: str = spec.GYM_EVAL_ENV):
+        from dmlac_jax.train import build_env
+
+        self.path = os.path.join(run_dir, EVALS_FILE)
+        self.config, self.every, self.episodes, self.env_id = config, every, episodes, env_id
+        self.wanted = gym_eval_steps(config.total_steps, every)
+        env_spec = build_env(config).spec
+        self.obs_dim = env_spec.obs_dim
+        self.action_low = np.asarray(env_spec.action_low, np.float32)
+        self.action_high = np.asarray(env_spec.action_high, np.float32)
+        self.data = _read_json(self.path) or {"env_id": env_id, "episodes": episodes, "every": every,
+                                               "steps": {}, "eval_seconds": 0.0}
+        self.seconds_this_call = 0.0
+
+    def evaluate_agent(self, step: int, agent) -> None:
+        from dmlac_jax import evaluate
+
+        t0 = time.perf_counter()
+        proxy = types.SimpleNamespace(config=self.config, agent=agent, obs_dim=self.obs_dim,
+                                      action_low=self.action_low, action_high=self.action_high)
+        means = evaluate(proxy, self.env_id, episodes=self.episodes)
+        dt = time.perf_counter() - t0
+        self.seconds_this_call += dt
+        self.data["steps"][str(step)] = [float(x) for x in means]
+        self.data["eval_seconds"] = float(self.data.get("eval_seconds", 0.0)) + dt
+        _write_json(self.path, self.data)
+        _log(f"  eval at step {step}: {self.env_id} mean return {float(np.mean(means)):.1f} ({dt:.1f} s)")
+
+    def on_checkpoint(self, step: int, loop_state) -> None:
+        if step in self.wanted:
+            import jax
+
+            self.evaluate_agent(step, jax.device_get(loop_state.learner.agent))
+
+    def missing(self) -> list[int]:
+        return [s for s in self.wanted if str(s) not in self.data["steps"]]
+
+
+# ------------------------------------------------------------------------------ experiments
+
+
+def _selected(exp, opts: Options):
+    if opts.variants is None:
+        return list(exp.variants)
+    keys = {v.key for v in exp.variants}
+    unknown = sorted(set(opts.variants) - keys)
+    if unknown:
+        raise RunnerError(f"{exp.name} has no variant(s) {unknown}; its variants: {sorted(keys)}")
+    return [v for v in exp.variants if v.key in opts.variants]
+
+
+def _title(exp, opts: Options, what: str = "") -> str:
+    tags = []
+    if opts.quick:
+        tags.append("quick")
+    if opts.steps is not None:
+        tags.append(f"--steps {opts.steps}")
+    t = exp.title if not what else f"{exp.title}: {what}"
+    return t + (f" [{', '.join(tags)}]" if tags else "")
+
+
+def _force_clean(dirs: list[str], opts: Options) -> None:
+    if opts.force:
+        for d in dirs:
+            if os.path.isdir(d):
+                _log(f"--force: removing {d}")
+                shutil.rmtree(d)
+
+
+def run_standard(exp, opts: Options) -> list[str]:
+    exp_dir = os.path.join(opts.out_root, exp.name)
+    variants = _selected(exp, opts)
+    _force_clean([os.path.join(exp_dir, v.key) for v in variants], opts)
+    failures = []
+    for v in variants:
+        config = standard_config(exp, v, opts)
+        if opts.dry_run:
+            _print_dry(exp.name, v.key, config)
+            continue
+        try:
+            run_variant(os.path.join(exp_dir, v.key), config, opts, title=_title(exp, opts, v.label))
+        except Exception as e:  # noqa: BLE001 — record and go on with the other variants
+            if isinstance(e, RunnerError):
+                raise
+            _log(f"{exp.name}/{v.key} failed: {e}")
+            failures.append(f"{exp.name}/{v.key}: {e}")
+    return failures
+
+
+def run_transfer(exp, opts: Options) -> list[str]:
+    exp_dir = os.path.join(opts.out_root, exp.name)
+    variants = _selected(exp, opts)
+    dirs = []
+    for v in variants:
+        dirs += [os.path.join(exp_dir, f"{v.key}-phase1"), os.path.join(exp_dir, f"{v.key}-phase2"),
+                 os.path.join(exp_dir, f"scratch-{v.key}")]
+    _force_clean(dirs, opts)
+    failures = []
+    for v in variants:
+        phase1_cfg, phase2_cfg, scratch_cfg = transfer_configs(exp, v, opts)
+        if opts.dry_run:
+            _print_dry(exp.name, f"{v.key}-phase1", phase1_cfg)
+            _print_dry(exp.name, f"{v.key}-phase2", phase2_cfg)
+            if _reacher_baseline(opts, v, scratch_cfg) is None:
+                _print_dry(exp.name, f"scratch-{v.key}", scratch_cfg)
+            continue
+        d1, d2 = os.path.join(exp_dir, f"{v.key}-phase1"), os.path.join(exp_dir, f"{v.key}-phase2")
+        try:
+            if variant_status(d2) == "complete":
+                run_variant(d2, phase2_cfg, opts)  # checks the config and logs the skip
+            else:
+                _, phase1 = run_variant(d1, phase1_cfg, opts, title=_title(exp, opts, f"{v.label}, phase 1"))
+                if phase1 is None:
+                    phase1 = restore_finished(d1, phase1_cfg)
+                run_variant(d2, phase2_cfg, opts, init=phase1, title=_title(exp, opts, f"{v.label}, phase 2"))
+            if _reacher_baseline(opts, v, scratch_cfg) is None:
+                run_variant(os.path.join(exp_dir, f"scratch-{v.key}"), scratch_cfg, opts,
+                            title=_title(exp, opts, f"{v.label}, from scratch"))
+        except Exception as e:  # noqa: BLE001
+            if isinstance(e, RunnerError):
+                raise
+            _log(f"{exp.name}/{v.key} failed: {e}")
+            failures.append(f"{exp.name}/{v.key}: {e}")
+    return failures
+
+
+_SCRATCH_IGNORED = {"total_steps", "epsilon_horizon"}
+
+
+def _reacher_baseline(opts: Options, variant, scratch_cfg) -> str | None:
+    """The run dir of the ``reacher`` experiment's variant if it can stand in for learning the
+    second target from scratch: finished, same settings apart from its length, at least as long."""
+    run_dir = os.path.join(opts.out_root, "reacher", variant.key)
+    meta = _read_json(os.path.join(run_dir, RUNNER_FILE))
+    if not meta or meta.get("status") != "complete":
+        return None
+    saved, mine = meta["config"], json.loads(scratch_cfg.to_json())
+    diff = {k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k)} - _SCRATCH_IGNORED - _resumable_fields()
+    if diff or saved["total_steps"] < scratch_cfg.total_steps:
+        return None
+    return run_dir
+
+
+def run_gym(exp, opts: Options) -> list[str]:
+    from dmlac_jax.results_io import CHECKPOINT_DIR
+
+    exp_dir = os.path.join(opts.out_root, exp.name)
+    variants = _selected(exp, opts)
+    _force_clean([os.path.join(exp_dir, v.key) for v in variants], opts)
+    episodes = opts.eval_episodes or (2 if opts.quick else spec.GYM_EVAL_EPISODES)
+    every = gym_eval_every(exp, opts)
+    failures = []
+    for v in variants:
+        config = gym_config(exp, v, opts)
+        if opts.dry_run:
+            _print_dry(exp.name, v.key, config, f"evaluate every {every} steps, {episodes} episodes")
+            continue
+        run_dir = os.path.join(exp_dir, v.key)
+        if variant_status(run_dir) == "complete":
+            run_variant(run_dir, config, opts)
+            continue
+        _check_run_dir(run_dir, config)
+        os.makedirs(run_dir, exist_ok=True)
+        evaluator = GymEvaluator(run_dir, config, every, episodes)
+        if evaluator.data.get("episodes") != episodes or evaluator.data.get("every") != every:
+            raise RunnerError(f"{run_dir}/{EVALS_FILE} was written with other evaluation settings; --force")
+        try:
+            with checkpoint_hook(os.path.join(run_dir, CHECKPOINT_DIR), evaluator.on_checkpoint) as calls:
+                def after(result, evaluator=evaluator, calls=calls, config=config):
+                    if result.steps_run and not calls["n"]:
+                        raise RuntimeError("the checkpoint hook never fired: dmlac_jax.train no longer calls "
+                                           "dmlac_jax.checkpoint.save per chunk; the periodic evaluation needs "
+                                           "another hook")
+                    missing = evaluator.missing()
+                    if missing and missing[-1] == config.total_steps:  # e.g. evals.json lost after the run
+                        evaluator.evaluate_agent(config.total_steps, result.agent)
+                        missing = evaluator.missing()
+                    return {"eval_seconds": evaluator.seconds_this_call,
+                            "excluded_seconds": evaluator.seconds_this_call, "missing_evals": missing}
+
+                run_variant(run_dir, config, opts, title=_title(exp, opts, v.label), after_train=after)
+        except Exception as e:  # noqa: BLE001
+            if isinstance(e, RunnerError):
+                raise
+            _log(f"{exp.name}/{v.key} failed: {e}")
+            failures.append(f"{exp.name}/{v.key}: {e}")
+    return failures
+
+
+def _print_dry(exp_name: str, key: str, config, note: str = "") -> None:
+    from dmlac_jax import Config
+
+    base = Config().to_dict()
+    diff = {k: v for k, v in config.to_dict().items() if base.get(k) != v and k != "progress"}
+    updates = max(0, config.total_steps - config.learning_starts) * config.updates_per_step
+    print(f"{exp_name}/{key}: {updates} updates per seed x {config.num_seeds} seeds; {diff}"
+          + (f"; {note}" if note else ""))
+
+
+# ------------------------------------------------------------------------------- summaries
+
+
+def _load(run_dir: str):
+    from dmlac_jax.results_io import load_run
+
+    meta = _read_json(os.path.join(run_dir, RUNNER_FILE))
+    if not meta or meta.get("status") != "complete":
+        return None, meta
+    return load_run(run_dir), meta
+
+
+def _metric(values) -> dict[str, Any]:
+    s = stats.summarize(values)
+    s["values"] = [float(x) for x in np.asarray(values, dtype=float)]
+    return s
+
+
+def _timing(*metas) -> dict[str, float]:
+    return {k: float(sum(float(m.get(k, 0.0) or 0.0) for m in metas if m))
+            for k in ("wall_seconds", "compile_seconds", "run_seconds")}
+
+
+def _first_episode_steps(run) -> list[int | None]:
+    return [lens[0] if lens else None for lens in run.episode_lengths]
+
+
+def summarize_experiment(exp, opts: Options, failures: list[str]) -> dict[str, Any]:
+    """Read the experiment's run dirs, write summary.csv, experiment.json and the figures."""
+    from dmlac_jax.plotting import plot_cumulative, plot_episode_returns
+
+    exp_dir = os.path.join(opts.out_root, exp.name)
+    os.makedirs(exp_dir, exist_ok=True)
+    out: dict[str, Any] = {
+        "experiment": exp.name, "title": exp.title, "command": command_for(exp.name, opts),
+        "argv": sys.argv[:], "updated": _now(), "quick": opts.quick, "steps_option": opts.steps,
+        "num_seeds": opts.seeds, "headline": exp.headline, "thesis_figure": exp.thesis_figure,
+        "variants": {}, "figures": {}, "notes": [], "failures": failures,
+    }
+    curves, episodes = [], []
+
+    if exp.name == "reacher-transfer":
+        _summarize_transfer(exp, opts, exp_dir, out)
+    else:
+        for v in exp.variants:
+            run, meta = _load(os.path.join(exp_dir, v.key))
+            entry: dict[str, Any] = {"label": v.label, "run_dir": v.key,
+                                     "status": (meta or {}).get("status", "not run")}
+            out["variants"][v.key] = entry
+            if run is None:
+                continue
+            final = run.rewards.sum(axis=1)
+            entry.update(num_seeds=run.num_seeds, total_steps=int(run.rewards.shape[1]), **_timing(meta))
+            entry["metrics"] = {"final_cumulative_reward": _metric(final)}
+            entry["headline_metric"] = "final_cumulative_reward"
+            curves.append((v.label, run.cumulative_rewards))
+            episodes.append((v.label, run.episode_returns))
+            if exp.name == "pendulum-episodic":
+                firsts = _first_episode_steps(run)
+                entry["first_episode_steps"] = firsts
+                done = [x for x in firsts if x is not None]
+                entry["first_episode_finished"] = len(done)
+                entry["first_episode_steps_mean"] = float(np.mean(done)) if done else None
+                entry["num_episodes"] = [len(r) for r in run.episode_returns]
+            if exp.name == "mountaincar":
+                reached = [len(r) > 0 for r in run.episode_returns]
+                entry["seeds_reaching_goal"] = int(sum(reached))
+                entry["first_goal_step"] = _first_episode_steps(run)
+                entry["num_episodes"] = [len(r) for r in run.episode_returns]
+            if exp.name == "gym-protocol":
+                _gym_entry(os.path.join(exp_dir, v.key), run, meta, entry)
+        if curves:
+            out["figures"]["cumulative_reward"] = "cumulative_reward.png"
+            plot_cumulative(curves, os.path.join(exp_dir, "cumulative_reward.png"),
+                            title=_title(exp, opts, "cumulative reward (mean, min-max band)"))
+        if exp.name in ("pendulum-episodic", "gym-protocol") and episodes:
+            name = "episode_returns" if exp.name == "pendulum-episodic" else "training_episode_returns"
+            out["figures"][name] = f"{name}.png"
+            plot_episode_returns(episodes, os.path.join(exp_dir, f"{name}.png"),
+                                 title=_title(exp, opts, "return per episode during training"))
+        if exp.name == "pendulum-episodic":
+            firsts = {k: e.get("first_episode_steps_mean") for k, e in out["variants"].items()}
+            if firsts.get("dmlac-1step") is not None and firsts.get("ddpg") is not None:
+                out["first_episode_ddpg_minus_dmlac"] = firsts["ddpg"] - firsts["dmlac-1step"]
+        if exp.name == "gym-protocol":
+            _plot_gym_evals(exp, opts, exp_dir, out)
+
+    _write_summary_csv(os.path.join(exp_dir, SUMMARY_CSV), out)
+    _write_json(os.path.join(exp_dir, EXPERIMENT_FILE), out)
+    return out
+
+
+def _summarize_transfer(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -> None:
+    from dmlac_jax.plotting import plot_curves
+
+    phase2_curves, compare, full = [], [], []
+    scratch_sources = set()
+    for v in exp.variants:
+        run1, meta1 = _load(os.path.join(exp_dir, f"{v.key}-phase1"))
+        run2, meta2 = _load(os.path.join(exp_dir, f"{v.key}-phase2"))
+        status = (meta2 or meta1 or {}).get("status", "not run")
+        if run2 is None and run1 is not None:
+            status = "phase 1 only"
+        entry: dict[str, Any] = {"label": v.label, "run_dir": f"{v.key}-phase2", "status": status}
+        out["variants"][v.key] = entry
+        if run2 is not None:
+            p2 = run2.rewards.sum(axis=1)
+            offset = int(run2.config.get("step_offset", 0))
+            entry.update(num_seeds=run2.num_seeds, total_steps=int(run2.rewards.shape[1]), step_offset=offset,
+                         **_timing(meta1, meta2))
+            entry["phase_wall_seconds"] = [float((meta1 or {}).get("wall_seconds", 0.0)),
+                                           float(meta2.get("wall_seconds", 0.0))]
+            entry["metrics"] = {"phase2_cumulative_reward": _metric(p2)}
+            entry["headline_metric"] = "phase2_cumulative_reward"
+            phase2_curves.append((v.label, run2.cumulative_rewards, offset))
+            compare.append((f"{v.label}, transfer", run2.cumulative_rewards))
+            if run1 is not None:
+                entry["metrics"]["phase1_cumulative_reward"] = _metric(run1.rewards.sum(axis=1))
+                both = np.concatenate([run1.rewards, run2.rewards], axis=1)
+                full.append((v.label, np.cumsum(both, axis=1)))
+        # Learning the second target from scratch for as many steps as phase 2 has.
+        _, _, scratch_cfg = transfer_configs(exp, v, opts)
+        source = _reacher_baseline(opts, v, scratch_cfg)
+        n = scratch_cfg.total_steps
+        if source is None:
+            source = os.path.join(exp_dir, f"scratch-{v.key}")
+            how = f"a from-scratch run of {n} steps (reacher preset, epsilon over its {n} steps)"
+        else:
+            how = f"the first {n} steps of the reacher experiment's run (epsilon over its full length)"
+        run_s, meta_s = _load(source)
+        if run_s is not None and run_s.rewards.shape[1] >= n:
+            s = run_s.rewards[:, :n].sum(axis=1)
+            entry.setdefault("metrics", {})["scratch_cumulative_reward"] = _metric(s)
+            entry["scratch_source"] = os.path.relpath(source, exp_dir)
+            entry["scratch_how"] = how
+            if os.path.relpath(source, exp_dir).startswith("scratch-"):
+                entry["scratch_wall_seconds"] = float(meta_s.get("wall_seconds", 0.0))
+            scratch_sources.add(how)
+            compare.append((f"{v.label}, from scratch", np.cumsum(run_s.rewards[:, :n], axis=1)))
+    out["notes"] += [f"from-scratch comparison: {h}" for h in sorted(scratch_sources)]
+    if phase2_curves:
+        offset = phase2_curves[0][2]
+        out["figures"]["phase2_cumulative_reward"] = "phase2_cumulative_reward.png"
+        plot_curves([(lab, c) for lab, c, _ in phase2_curves], os.path.join(exp_dir, "phase2_cumulative_reward.png"),
+                    title=_title(exp, opts, "second phase, cumulative reward (mean, min-max band)"),
+                    xlabel="environment step (global)", ylabel="cumulative reward since the target moved",
+                    x_start=offset + 1)
+    if compare:
+        out["figures"]["transfer_vs_scratch"] = "transfer_vs_scratch.png"
+        plot_curves(compare, os.path.join(exp_dir, "transfer_vs_scratch.png"),
+                    title=_title(exp, opts, "second target: transfer vs from scratch"),
+                    xlabel="steps on the second target", ylabel="cumulative reward", band=False)
+    if full:
+        out["figures"]["full_cumulative_reward"] = "full_cumulative_reward.png"
+        plot_curves(full, os.path.join(exp_dir, "full_cumulative_reward.png"),
+                    title=_title(exp, opts, "both phases, cumulative reward"),
+                    xlabel="environment step (global)", ylabel="cumulative reward")
+
+
+def _gym_entry(run_dir: str, run, meta, entry: dict[str, Any]) -> None:
+    evals = _read_json(os.path.join(run_dir, EVALS_FILE)) or {"steps": {}}
+    steps = sorted(int(s) for s in evals["steps"])
+    entry["eval"] = {"env_id": evals.get("env_id"), "episodes": evals.get("episodes"),
+                     "every": evals.get("every"), "steps": steps,
+                     "returns": [evals["steps"][str(s)] for s in steps],
+                     "eval_seconds": float(evals.get("eval_seconds", 0.0))}
+    if steps:
+        entry["metrics"]["final_eval_return"] = _metric(evals["steps"][str(steps[-1])])
+        entry["metrics"]["final_eval_return"]["step"] = steps[-1]
+        entry["headline_metric"] = "final_eval_return"
+    entry["num_episodes"] = [len(r) for r in run.episode_returns]
+
+
+def _plot_gym_evals(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -> None:
+    import matplotlib.pyplot as plt
+
+    from dmlac_jax import plotting
+
+    series = [(e["label"], e["eval"]) for e in out["variants"].values() if e.get("eval", {}).get("steps")]
+    if not series:
+        return
+    fig, ax = plt.subplots(figsize=plotting.FIGSIZE, constrained_layout=True)
+    for i, (label, ev) in enumerate(series):
+        x = np.asarray(ev["steps"])
+        r = np.asarray(ev["returns"], dtype=float)  # [evals, seeds]
+        color = f"C{i % 10}"
+        ax.plot(x, r.mean(1), color=color, lw=1.8, marker="o", ms=4, label=f"{label} ({r.shape[1]} seeds)")
+        if r.shape[1] > 1:
+            ax.fill_between(x, r.min(1), r.max(1), color=color, alpha=0.18, lw=0)
+    ax.set_xlabel("environment step")
+    ax.set_ylabel(f"mean return of the greedy policy ({series[0][1]['episodes']} episodes)")
+    ax.set_title(_title(exp, opts, f"evaluation in {series[0][1]['env_id']} (mean, min-max band)"))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    fig.savefig(os.path.join(exp_dir, "eval_return.png"), dpi=plotting.DPI)
+    plt.close(fig)
+    out["figures"]["eval_return"] = "eval_return.png"
+
+
+def _write_summary_csv(path: str, out: dict[str, Any]) -> None:
+    import csv
+
+    cols = ["variant", "label", "metric", "n", "mean", "iqm", "ci_low", "ci_high", "min", "max", "std",
+            "wall_seconds", "total_steps", "values"]
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for key, e in out["variants"].items():
+            for metric, s in (e.get("metrics") or {}).items():
+                w.writerow([key, e["label"], metric, s["n"], *(repr(s[k]) for k in
+                            ("mean", "iqm", "ci_low", "ci_high", "min", "max", "std")),
+                            repr(e.get("wall_seconds")), e.get("total_steps"),
+                            " ".join(repr(x) for x in s["values"])])
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------------------------ main
+
+
+RUNNERS = {"reacher-transfer": run_transfer, "gym-protocol": run_gym}
+
+
+def run_experiment(name: str, opts: Options) -> list[str]:
+    exp = spec.EXPERIMENTS[name]
+    _log(f"=== {name}: {command_for(name, opts)}")
+    failures = RUNNERS.get(name, run_standard)(exp, opts)
+    if not opts.dry_run:
+        summary = summarize_experiment(exp, opts, failures)
+        for key, e in summary["variants"].items():
+            m = (e.get("metrics") or {}).get(e.get("headline_metric", ""), None)
+            if m:
+                _log(f"{name}/{key}: {e['headline_metric']} mean {m['mean']:.6g}  IQM {m['iqm']:.6g}  "
+                     f"95% CI [{m['ci_low']:.6g}, {m['ci_high']:.6g}]  wall {e.get('wall_seconds', 0):.0f} s")
+            else:
+                _log(f"{name}/{key}: {e['status']}")
+        _log(f"wrote {os.path.join(opts.out_root, name)}")
+    return failures
+
+
+def make_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="run.py", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("experiment", choices=[*spec.ORDER, "all"])
+    p.add_argument("--seeds", type=int, default=5, help="seeds per variant, vmapped (default 5)")
+    p.add_argument("--steps", type=int, help="replace the experiment's length (per phase for reacher-transfer); "
+                                             "every phase is scaled by the same factor")
+    p.add_argument("--quick", action="store_true", help="tiny networks and few updates: a smoke test")
+    p.add_argument("--force", action="store_true", help="delete the selected variants' run dirs and retrain")
+    p.add_argument("--out-root", default=DEFAULT_OUT_ROOT, help="where <experiment>/ dirs go (default docs/results)")
+    p.add_argument("--variants", help="comma-separated variant keys to run (default: all of the experiment's)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (seed i uses PRNGKey(seed + i))")
+    p.add_argument("--eval-episodes", type=int, help=f"gym-protocol: episodes per evaluation "
+                                                     f"(default {spec.GYM_EVAL_EPISODES}, 2 with --quick)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--dry-run", action="store_true", help="print each variant's config and update count; train nothing")
+    p.add_argument("--xla-cache", help="persistent XLA compilation cache directory (speeds up reruns)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)
+    if args.seeds < 1 or (args.steps is not None and args.steps < 1):
+        print("error: --seeds and --steps must be positive", file=sys.stderr)
+        return 2
+    variants = tuple(s.strip() for s in args.variants.split(",") if s.strip()) if args.variants else None
+    if variants and args.experiment == "all":
+        print("error: --variants needs a single experiment", file=sys.stderr)
+        return 2
+    if args.xla_cache:
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", args.xla_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    opts = Options(seeds=args.seeds, steps=args.steps, quick=args.quick, force=args.force,
+                   out_root=os.path.abspath(args.out_root), progress=not args.no_progress, variants=variants,
+                   seed=args.seed, eval_episodes=args.eval_episodes, dry_run=args.dry_run)
+    names = list(spec.ORDER) if args.experiment == "all" else [args.experiment]
+    failures = []
+    try:
+        for name in names:
+            failures += run_experiment(name, opts)
+    except RunnerError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ninterrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    if failures:
+        print("failed:\n  " + "\n  ".join(failures), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

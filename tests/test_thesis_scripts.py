@@ -1,0 +1,166 @@
+"""benchmarks/thesis: the rliable-style statistics against hand-computed values, and one tiny
+end-to-end run of the ``pendulum`` experiment (``--quick``, 2 seeds, 60 steps) into a temporary
+directory, read back by ``report.py``."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+THESIS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "thesis")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _load(name: str):
+    full = f"_dmlac_thesis_{name}"  # the name run.py / report.py import their siblings under
+    if full not in sys.modules:
+        spec = importlib.util.spec_from_file_location(full, os.path.join(THESIS, f"{name}.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[full] = module
+        spec.loader.exec_module(module)
+    return sys.modules[full]
+
+
+stats = _load("stats")
+
+
+# ------------------------------------------------------------------------------- statistics
+
+
+@pytest.mark.parametrize("values, expected", [
+    ([1, 2, 3, 4, 5, 6, 7, 8], 4.5),  # floor(8/4) = 2 cut at each end: mean(3, 4, 5, 6)
+    ([100, 1, 3, 2, 4], 3.0),  # 5 seeds: mean of the middle three (2, 3, 4), the outlier is cut
+    ([-5800, -5200, -6650, -5900, -5500], (-5800 - 5900 - 5500) / 3),
+    ([3, 1, 2], 2.0),  # n < 4: nothing is cut, the plain mean
+    ([7.5], 7.5),
+    ([1, 2, 3, 4], 2.5),  # floor(4/4) = 1: mean(2, 3)
+])
+def test_iqm_hand_computed(values, expected):
+    assert stats.iqm(values) == pytest.approx(expected)
+
+
+def test_iqm_matches_scipy_trim_mean_and_works_along_an_axis():
+    scipy_stats = pytest.importorskip("scipy.stats")
+    rng = np.random.default_rng(1)
+    for n in range(1, 13):
+        x = rng.normal(size=n)
+        assert stats.iqm(x) == pytest.approx(scipy_stats.trim_mean(x, 0.25))
+    batch = rng.normal(size=(6, 5))
+    np.testing.assert_allclose(stats.iqm(batch, axis=-1), [stats.iqm(row) for row in batch])
+
+
+def test_bootstrap_ci_of_two_values_is_their_range():
+    # Resampled means of [0, 1] are 0, 0.5, 1 with probabilities 1/4, 1/2, 1/4, so the 2.5% and
+    # 97.5% quantiles are 0 and 1.
+    assert stats.bootstrap_ci([0.0, 1.0]) == (0.0, 1.0)
+
+
+def test_bootstrap_ci_contains_the_mean_is_reproducible_and_narrows_with_confidence():
+    x = np.array([-5800.0, -5200.0, -6650.0, -5900.0, -5500.0])
+    low, high = stats.bootstrap_ci(x)
+    assert x.min() <= low < x.mean() < high <= x.max()
+    assert stats.bootstrap_ci(x) == (low, high)  # fixed RNG seed
+    low50, high50 = stats.bootstrap_ci(x, confidence=0.5)
+    assert low <= low50 < high50 <= high
+    low_iqm, high_iqm = stats.bootstrap_ci(x, "iqm")
+    assert low_iqm <= stats.iqm(x) <= high_iqm
+
+
+@pytest.mark.parametrize("x", [[3.25] * 5, [-1234.5], [0.1] * 7])
+def test_bootstrap_ci_of_a_constant_array_is_a_point(x):
+    assert stats.bootstrap_ci(x) == (x[0], x[0])
+    assert stats.bootstrap_ci(x, "iqm") == (x[0], x[0])
+
+
+def test_summarize_and_bad_input():
+    s = stats.summarize([1.0, 2.0, 3.0, 4.0, 10.0])
+    assert s["n"] == 5 and s["mean"] == 4.0 and s["iqm"] == 3.0 and s["min"] == 1.0 and s["max"] == 10.0
+    assert s["ci_low"] <= s["mean"] <= s["ci_high"]
+    with pytest.raises(ValueError):
+        stats.summarize([])
+    with pytest.raises(ValueError):
+        stats.bootstrap_ci([1.0, float("nan")])
+    with pytest.raises(ValueError):
+        stats.bootstrap_ci([1.0, 2.0], confidence=1.0)
+
+
+# ------------------------------------------------------------------------- end to end
+
+
+STEPS, SEEDS = 60, 2
+
+
+@pytest.fixture(scope="module")
+def pendulum_out(tmp_path_factory):
+    run = _load("run")
+    root = str(tmp_path_factory.mktemp("thesis"))
+    argv = ["pendulum", "--quick", "--seeds", str(SEEDS), "--steps", str(STEPS), "--out-root", root, "--no-progress"]
+    assert run.main(argv) == 0
+    return run, root, argv
+
+
+def _assert_png(path):
+    assert os.path.getsize(path) > 1000
+    with open(path, "rb") as f:
+        assert f.read(8) == PNG_MAGIC
+
+
+def test_quick_pendulum_writes_run_dirs_summary_and_figure(pendulum_out):
+    run, root, _ = pendulum_out
+    exp_dir = os.path.join(root, "pendulum")
+    for key in ("dmlac-1step", "ddpg"):
+        d = os.path.join(exp_dir, key)
+        for f in ("config.json", "rewards.csv", "episodes.csv", "summary.json", "runner.json",
+                  "checkpoint/checkpoint.msgpack"):
+            assert os.path.isfile(os.path.join(d, f)), f
+        meta = json.load(open(os.path.join(d, "runner.json")))
+        assert meta["status"] == "complete" and meta["wall_seconds"] > 0 and len(meta["sessions"]) == 1
+        assert meta["config"]["total_steps"] == STEPS and meta["config"]["num_seeds"] == SEEDS
+    _assert_png(os.path.join(exp_dir, "cumulative_reward.png"))
+
+    with open(os.path.join(exp_dir, "summary.csv"), newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["variant"] for r in rows] == ["dmlac-1step", "ddpg"]
+    exp = json.load(open(os.path.join(exp_dir, "experiment.json")))
+    for r in rows:
+        values = [float(v) for v in r["values"].split()]
+        assert len(values) == SEEDS and int(r["total_steps"]) == STEPS
+        assert float(r["mean"]) == pytest.approx(np.mean(values))
+        assert float(r["ci_low"]) <= float(r["mean"]) <= float(r["ci_high"])
+        summary = json.load(open(os.path.join(exp_dir, r["variant"], "summary.json")))
+        np.testing.assert_allclose(values, summary["final_cumulative_reward"], rtol=1e-6)
+    assert exp["quick"] and exp["command"].startswith("python benchmarks/thesis/run.py pendulum --seeds 2")
+    assert exp["figures"] == {"cumulative_reward": "cumulative_reward.png"}
+
+
+def test_rerun_skips_finished_variants_and_a_different_config_is_refused(pendulum_out, capsys):
+    run, root, argv = pendulum_out
+    assert run.main(argv) == 0
+    assert "finished, skipped" in capsys.readouterr().err
+    meta = json.load(open(os.path.join(root, "pendulum", "ddpg", "runner.json")))
+    assert len(meta["sessions"]) == 1
+    # Full-size networks into the same directory: refused (exit 2) instead of mixing results.
+    assert run.main([a for a in argv if a != "--quick"]) == 2
+    assert "different config" in capsys.readouterr().err
+
+
+def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):
+    _, root, _ = pendulum_out
+    report = _load("report")
+    out = str(tmp_path / "RESULTS.md")
+    assert report.main(["--results-root", root, "--out", out]) == 0
+    text = open(out).read()
+    assert "| DMLAC 1-step | 2 × 60 |" in text and "| DDPG | 2 × 60 |" in text
+    assert "≈ -5,800" in text and "≈ -8,000" in text  # the thesis' references beside ours
+    assert "Not the thesis protocol" in text
+    link = os.path.relpath(os.path.join(root, "pendulum", "cumulative_reward.png"), str(tmp_path))
+    assert f"]({link})" in text
+    # Experiments without results say so and show no numbers of ours.
+    section = text.split("## MountainCarContinuous")[1].split("\n## ")[0]
+    assert section.count("| not run |") == 3 and "Command (not run yet)" in section
