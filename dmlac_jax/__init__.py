@@ -6,7 +6,7 @@ Public API: :class:`Config` (with thesis presets), :func:`train`, :func:`evaluat
 """
 
 from dmlac_jax.config import PRESETS, Config
-from dmlac_jax.train import TrainingDiverged, TrainResult, evaluate, train
+from dmlac_jax.train import TrainingDiverged, TrainResult, evaluate, load_result, train
 
-__all__ = ["Config", "PRESETS", "TrainResult", "TrainingDiverged", "evaluate", "train"]
+__all__ = ["Config", "PRESETS", "TrainResult", "TrainingDiverged", "evaluate", "load_result", "train"]
 __version__ = "0.1.0"

@@ -51,10 +51,19 @@ def save(directory: str, config: Config, state: Any, step: int, logs: dict[str, 
     return path(directory)
 
 
+def _read(directory: str) -> dict:
+    with open(path(directory), "rb") as f:
+        return serialization.msgpack_restore(f.read())
+
+
+def read_config(directory: str) -> Config:
+    """The config that wrote the checkpoint in ``directory``."""
+    return Config.from_dict(json.loads(_read(directory)["config"]))
+
+
 def load(directory: str, config: Config, template: Any) -> tuple[Any, int, dict[str, np.ndarray]]:
     """Read a checkpoint into the structure of ``template``; ``config`` must match the saved one."""
-    with open(path(directory), "rb") as f:
-        payload = serialization.msgpack_restore(f.read())
+    payload = _read(directory)
     saved = Config.from_dict(json.loads(payload["config"]))
     diff = {k for k, v in saved.to_dict().items() if config.to_dict()[k] != v} - _RESUMABLE_DIFFERENCES
     if diff:

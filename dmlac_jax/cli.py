@@ -268,12 +268,12 @@ def cmd_plot(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    """Restore the final agent by resuming the finished checkpoint (no training steps are run, but
-    the training step is compiled once), then run :func:`dmlac_jax.evaluate`."""
+    """Restore the final agent from the finished checkpoint (nothing is compiled for training),
+    then run :func:`dmlac_jax.evaluate`."""
     import numpy as np
 
     from dmlac_jax.results_io import CHECKPOINT_DIR, CONFIG_FILE
-    from dmlac_jax.train import evaluate, train
+    from dmlac_jax.train import evaluate, load_result
 
     config_path = os.path.join(args.run_dir, CONFIG_FILE)
     checkpoint_dir = os.path.join(args.run_dir, CHECKPOINT_DIR)
@@ -285,7 +285,7 @@ def cmd_evaluate(args) -> int:
     if step < config.total_steps:
         raise ValueError(f"{checkpoint_dir!r} holds {step} of {config.total_steps} steps; "
                          "finish training first (rerun the train command)")
-    result = train(config, checkpoint_dir=checkpoint_dir, resume=True)
+    result = load_result(checkpoint_dir)
     means = evaluate(result, args.env_id, args.episodes, seed=args.eval_seed)
     for i, m in enumerate(means):
         print(f"seed {i}: mean return {_fmt_num(m)} over {args.episodes} episode(s)")

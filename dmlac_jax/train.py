@@ -498,6 +498,32 @@ def init_loop_state(parts: Components, env: JaxEnv, key: jax.Array, agent_state:
     return LoopState(learner, env_state, obs, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32))
 
 
+def load_result(checkpoint_dir: str) -> TrainResult:
+    """The :class:`TrainResult` stored in a checkpoint (finished or not), without compiling the
+    training program: for evaluating, plotting or continuing from a saved run."""
+    from dmlac_jax import checkpoint as ckpt
+
+    config = ckpt.read_config(checkpoint_dir).replace(progress=False)
+    if is_gymnasium_id(config.env):
+        probe = build_gym_env(config, seed=config.seed)
+        spec = probe.spec
+        probe.close()
+        parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
+        template = jax.eval_shape(jax.vmap(lambda k: init_learner(parts, k)), _seed_keys(config))
+    else:
+        env = build_env(config)
+        spec = env.spec
+        parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
+        template = jax.eval_shape(jax.vmap(lambda k: init_loop_state(parts, env, k)), _seed_keys(config))
+    template = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), template)
+    state, step, logs = ckpt.load(checkpoint_dir, config, template)
+    learner = state if isinstance(state, Learner) else state.learner
+    if step == 0 or not logs:
+        raise ValueError(f"checkpoint in {checkpoint_dir!r} holds no steps")
+    return assemble_result(config.replace(total_steps=config.total_steps), parts, logs, learner, 0.0, 0.0,
+                           spec.action_low, spec.action_high, steps_run=0)
+
+
 # ------------------------------------------------------------------------------- evaluation
 
 

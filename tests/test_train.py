@@ -182,3 +182,15 @@ def test_unknown_preset_env_and_field():
 def test_discrete_action_space_is_rejected_before_compiling():
     with pytest.raises(ValueError, match="(?i)box|continuous"):
         train(Config(env="CartPole-v1", progress=False))
+
+
+def test_load_result_restores_a_checkpointed_run_without_training(tmp_path, pendulum_two_seeds):
+    from dmlac_jax import load_result
+
+    config = tiny(num_seeds=2, seed=3)
+    train(config, checkpoint_dir=str(tmp_path))
+    restored = load_result(str(tmp_path))
+    assert restored.config == config.replace(progress=False)
+    np.testing.assert_array_equal(restored.rewards, pendulum_two_seeds.rewards)
+    chex.assert_trees_all_equal(restored.agent, pendulum_two_seeds.agent)
+    assert restored.steps_run == 0
