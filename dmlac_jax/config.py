@@ -75,6 +75,11 @@ class Config:
     reacher_target: tuple[float, float] | None = None
     brax_backend: str | None = None
 
+    # Periodic evaluation of the greedy policy in a Gymnasium env (beyond the thesis protocol).
+    eval_every: int | None = None  # environment steps between evaluations; None: never
+    eval_env: str | None = None  # Gymnasium id; None: the counterpart of env (see GYMNASIUM_COUNTERPARTS)
+    eval_episodes: int = 10
+
     # Host loop and devices.
     num_devices: int | None = None  # devices to shard seeds over (None: as many local devices as divide num_seeds)
     chunk_size: int = 250  # environment steps per jitted chunk (progress, checkpoints, NaN checks)
@@ -119,6 +124,20 @@ class Config:
         return cls(**d)
 
 
+# The Gymnasium environments whose dynamics the pure-JAX ports reproduce exactly.
+GYMNASIUM_COUNTERPARTS = {"pendulum": "Pendulum-v1", "pendulum-episodic": "Pendulum-v1",
+                          "mountaincar": "MountainCarContinuous-v0"}
+
+
+def eval_env_id(c: Config) -> str | None:
+    """The Gymnasium id that periodic evaluation uses (``eval_env`` or ``env``'s counterpart)."""
+    if c.eval_env is not None:
+        return c.eval_env
+    if "-v" in c.env and c.env.rsplit("-v", 1)[1].isdigit():
+        return c.env
+    return GYMNASIUM_COUNTERPARTS.get(c.env)
+
+
 def _check_field_names(fields: dict[str, Any]) -> None:
     known = {f.name for f in dataclasses.fields(Config)}
     unknown = sorted(set(fields) - known)
@@ -148,6 +167,12 @@ def validate(c: Config) -> None:
                  "n_step", "chunk_size", "embed_dim"):
         v = getattr(c, name)
         _require(is_int(v) and v >= 1, name, v, "must be a positive integer")
+    _require(c.eval_every is None or (is_int(c.eval_every) and c.eval_every >= 1), "eval_every",
+             c.eval_every, "must be None or a positive integer")
+    _require(is_int(c.eval_episodes) and c.eval_episodes >= 1, "eval_episodes", c.eval_episodes,
+             "must be a positive integer")
+    _require(c.eval_every is None or eval_env_id(c) is not None, "eval_env", c.eval_env,
+             f"is needed with eval_every for env {c.env!r} (no Gymnasium counterpart is known)")
     for name in ("seed", "learning_starts", "absorbing_transitions", "step_offset"):
         v = getattr(c, name)
         _require(is_int(v) and v >= 0, name, v, "must be a non-negative integer")

@@ -16,7 +16,7 @@ from dmlac_jax.replay import Transition
 from dmlac_jax.train import (
     TrainingDiverged, TrainResult, _diverged_message, _Logs, _progress, _seed_keys,
     _validate_env_spec, act_step, assemble_result, build_gym_env, check_finite, init_learner,
-    learn_step, make_components)
+    learn_step, make_components, record_evaluation)
 
 
 def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
@@ -89,12 +89,15 @@ def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir:
                 obs[i] = envs[i].reset()
 
             last = t + 1 == config.total_steps
-            if (t + 1 - chunk_start) == config.chunk_size or last:
+            due = (t + 1) % config.eval_every == 0 if config.eval_every else False
+            if (t + 1 - chunk_start) == config.chunk_size or last or due:
                 chunk = {k: np.stack([np.asarray(p[k]) for p in pending], axis=1) for k in pending[0]}
                 run_seconds += time.perf_counter() - t_start
                 if not (all(np.isfinite(v).all() for k, v in chunk.items() if k.startswith("metric/"))
                         and check_finite(learners.agent)):
                     raise TrainingDiverged(_diverged_message(config, chunk_start, t + 1, chunk))
+                record_evaluation(config, chunk, chunk["reward"].shape[1], t + 1, lambda: learners.agent,
+                                  parts.agent.obs_dim, spec.action_low)
                 logs.append(chunk, chunk["reward"].shape[1])
                 if checkpoint_dir is not None:
                     ckpt.save(checkpoint_dir, config, learners, t + 1, logs.stacked())

@@ -15,7 +15,7 @@ as a one-seed run with ``seed = config.seed + i`` would.
 from __future__ import annotations
 
 import dataclasses
-import os
+import math
 import time
 from functools import partial
 from typing import Any, NamedTuple
@@ -90,6 +90,9 @@ class TrainResult:
     obs_dim: int
     action_low: np.ndarray
     action_high: np.ndarray
+
+    evaluations: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    # with eval_every: {"step": [K], "returns": [num_seeds, K]} mean greedy return in eval_env
 
     @property
     def cumulative_rewards(self) -> np.ndarray:
@@ -385,6 +388,23 @@ class _Logs:
         return {k: np.concatenate([c[k] for c in self.chunks], axis=1) for k in self.chunks[0]}
 
 
+def record_evaluation(config: Config, log: dict[str, np.ndarray], n_valid: int, t_done: int,
+                      agent_states, obs_dim: int, action_low) -> None:
+    """Write ``log["eval_return"] [num_seeds, chunk]``: NaN, except at the chunk's last step when
+    ``t_done`` is a multiple of ``eval_every``, where it holds each seed's mean evaluation return
+    (``agent_states`` is called only then)."""
+    if not config.eval_every:
+        return
+    column = np.full(log["reward"].shape, np.nan)
+    if t_done % config.eval_every == 0:
+        from dmlac_jax.config import eval_env_id
+
+        column[:, n_valid - 1] = evaluate_policy(config, agent_states(), obs_dim, action_low,
+                                                 eval_env_id(config), config.eval_episodes,
+                                                 seed=10_000 + t_done)
+    log["eval_return"] = column
+
+
 def _flatten_log(log: StepLog) -> dict[str, np.ndarray]:
     out = {"reward": log.reward, "terminated": log.terminated, "truncated": log.truncated,
            "episode_return": log.episode_return, "episode_length": log.episode_length,
@@ -404,12 +424,16 @@ def assemble_result(config: Config, parts: Components, logs: dict[str, np.ndarra
     updated = logs["updated"].astype(bool)
     metrics = {k.split("/", 1)[1]: np.where(updated, v, np.nan) for k, v in logs.items()
                if k.startswith("metric/")}
+    evaluations = {}
+    if "eval_return" in logs:
+        steps = np.flatnonzero(np.isfinite(logs["eval_return"][0]))
+        evaluations = {"step": steps + 1, "returns": logs["eval_return"][:, steps]}
     return TrainResult(
         config=config, rewards=logs["reward"].astype(np.float32), terminated=logs["terminated"],
         truncated=logs["truncated"], episode_returns=episode_returns, episode_lengths=episode_lengths,
         metrics=metrics, agent=_fetch(learner.agent), state=learner,
         compile_seconds=compile_seconds, run_seconds=run_seconds, steps_run=steps_run,
-        obs_dim=parts.agent.obs_dim,
+        obs_dim=parts.agent.obs_dim, evaluations=evaluations,
         action_low=np.asarray(action_low, np.float32), action_high=np.asarray(action_high, np.float32))
 
 
@@ -448,6 +472,8 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
                          out_shardings=sharding)(seed_keys, init.agent)
 
     chunk = min(config.chunk_size, config.total_steps)
+    if config.eval_every:  # chunks end where evaluations are due
+        chunk = math.gcd(chunk, config.eval_every)
     n_chunks = -(-config.total_steps // chunk)
     logs = _Logs(config.num_seeds)
     t_done = 0
@@ -475,8 +501,10 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
             if not (metrics_ok and check_finite(new_states.learner.agent)):
                 raise TrainingDiverged(_diverged_message(config, t_done, t_done + n_valid, log))
             states = new_states
-            logs.append(log, n_valid)
             t_done += n_valid
+            record_evaluation(config, log, n_valid, t_done, lambda: _fetch(states.learner.agent),
+                              parts.agent.obs_dim, spec.action_low)
+            logs.append(log, n_valid)
             if checkpoint_dir is not None:
                 snapshot = _fetch(states)
                 if jax.process_index() == 0:
@@ -533,32 +561,46 @@ def evaluate(result: TrainResult, env_id: str, episodes: int = 10, *, seed: int 
 
     The run's observation scaling and fixed Reacher target are applied as in training.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    config = result.config
-    probe = GymnasiumEnv(env_id, seed=seed, time_limit="standard", obs_scale=config.obs_scale,
-                         reacher_target=config.reacher_target if "Reacher" in env_id else None)
-    spec = probe.spec
-    if spec.obs_dim != result.obs_dim:
-        raise ValueError(f"{env_id!r} has observations of size {spec.obs_dim}, but the policy was trained "
-                         f"on size {result.obs_dim} (env {config.env!r})")
-    if spec.action_low.shape != result.action_low.shape:
-        raise ValueError(f"{env_id!r} has actions of size {spec.action_dim}, the policy {result.action_low.shape[0]}")
-    agent = make_agent(config, result.obs_dim, result.action_low, result.action_high)
-    act = jax.jit(lambda s, o: jnp.clip(agent.act(s, o), spec.action_low, spec.action_high))
-    num_seeds = jax.tree.leaves(result.agent)[0].shape[0]
-    means = np.zeros(num_seeds)
-    for i in range(num_seeds):
-        agent_state = jax.tree.map(lambda x: x[i], result.agent)
-        env = GymnasiumEnv(env_id, seed=seed + i, time_limit="standard", obs_scale=config.obs_scale,
-                           reacher_target=config.reacher_target if "Reacher" in env_id else None)
-        returns = []
-        for _ in range(episodes):
-            obs, total, done = env.reset(), 0.0, False
-            while not done:
-                ts = env.step(np.asarray(act(agent_state, obs)))
-                total += float(ts.reward)
-                obs, done = ts.obs, bool(ts.terminated or ts.truncated)
-            returns.append(total)
-        means[i] = float(np.mean(returns))
-    return means
+    return evaluate_policy(result.config, result.agent, result.obs_dim, result.action_low, env_id,
+                           episodes, seed=seed)
+
+
+def evaluate_policy(config: Config, agent_states: Any, obs_dim: int, action_low: np.ndarray,
+                    env_id: str, episodes: int = 10, *, seed: int = 10_000) -> np.ndarray:
+    """:func:`evaluate` for seed-batched agent states (leaves ``[num_seeds, ...]``): every seed's
+    Gymnasium env (seeded ``seed + i``) steps in lockstep, one vmapped policy call per step."""
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    num_seeds = jax.tree.leaves(agent_states)[0].shape[0]
+    target = config.reacher_target if "Reacher" in env_id else None
+    envs = [GymnasiumEnv(env_id, seed=seed + i, time_limit="standard", obs_scale=config.obs_scale,
+                         reacher_target=target) for i in range(num_seeds)]
+    try:
+        spec = envs[0].spec
+        if spec.obs_dim != obs_dim:
+            raise ValueError(f"{env_id!r} has observations of size {spec.obs_dim}, but the policy was "
+                             f"trained on size {obs_dim} (env {config.env!r})")
+        if spec.action_dim != np.asarray(action_low).shape[0]:
+            raise ValueError(f"{env_id!r} has actions of size {spec.action_dim}, the policy "
+                             f"{np.asarray(action_low).shape[0]}")
+        agent = make_agent(config, obs_dim, spec.action_low, spec.action_high)
+        act = jax.jit(jax.vmap(lambda s, o: jnp.clip(agent.act(s, o), spec.action_low, spec.action_high)))
+        returns = [[] for _ in range(num_seeds)]
+        running = np.zeros(num_seeds)
+        obs = np.stack([env.reset() for env in envs])
+        while min(len(r) for r in returns) < episodes:
+            actions = np.asarray(act(agent_states, obs))
+            for i, env in enumerate(envs):
+                if len(returns[i]) >= episodes:
+                    continue
+                ts = env.step(actions[i])
+                running[i] += float(ts.reward)
+                obs[i] = ts.obs
+                if ts.terminated or ts.truncated:
+                    returns[i].append(running[i])
+                    running[i] = 0.0
+                    obs[i] = env.reset()
+        return np.array([np.mean(r) for r in returns])
+    finally:
+        for env in envs:
+            env.close()

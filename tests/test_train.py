@@ -194,3 +194,17 @@ def test_load_result_restores_a_checkpointed_run_without_training(tmp_path, pend
     np.testing.assert_array_equal(restored.rewards, pendulum_two_seeds.rewards)
     chex.assert_trees_all_equal(restored.agent, pendulum_two_seeds.agent)
     assert restored.steps_run == 0
+
+
+def test_periodic_evaluation_in_the_gymnasium_counterpart():
+    r = train(tiny(total_steps=80, chunk_size=50, eval_every=40, eval_episodes=1))
+    assert r.evaluations["step"].tolist() == [40, 80]
+    returns = r.evaluations["returns"]
+    assert returns.shape == (1, 2) and np.all(returns < 0) and np.all(returns > -16.3 * 200)
+    # The evaluation at the end equals evaluate() of the final agent with the same seeding.
+    from dmlac_jax.train import evaluate_policy
+
+    again = evaluate_policy(r.config, r.agent, r.obs_dim, r.action_low, "Pendulum-v1", 1, seed=10_000 + 80)
+    np.testing.assert_allclose(returns[:, 1], again, rtol=1e-5)
+    with pytest.raises(ValueError, match="eval_env"):
+        Config(env="reacher", eval_every=100)
