@@ -49,6 +49,17 @@ def thesis_config(algo_key: str, env: str = "pendulum", **overrides: Any):
     return Config.preset("pendulum", **fields)
 
 
+def disable_persistent_cache() -> None:
+    """Compile for real (a persistent XLA cache, e.g. from ``JAX_COMPILATION_CACHE_DIR``, would turn
+    compile times into cache-load times)."""
+    import jax
+
+    try:
+        jax.config.update("jax_enable_compilation_cache", False)
+    except (AttributeError, KeyError):  # an option this JAX does not have
+        pass
+
+
 def median(xs) -> float:
     return float(statistics.median(xs))
 

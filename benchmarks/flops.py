@@ -76,9 +76,12 @@ trip count. ``agent.update`` is a ``lax.scan`` over the U updates and the n-step
 (not U of them), with the imagination counted as one step. :func:`hlo_stats` parses the optimised
 HLO text instead, counts ``dot`` FLOPs (``2 * prod(out) * prod(contracted)``) and multiplies each
 computation by how often it runs (``known_trip_count`` of enclosing ``while`` loops), which gives
-the true matmul FLOPs of all U updates. XLA rewrites a product with a contraction (or output)
-dimension of 1 (e.g. the ``A = 1`` action embedding of Pendulum) as a broadcast multiply, so the
-HLO dot count can be slightly below the analytic matmul count.
+the true matmul FLOPs of all U updates. Dots are attributed to networks by JAX's ``op_name``
+metadata; the prioritized replay's sum tree also uses small matmuls (prefix sums over 64 children,
+``replay.py``), which land in ``other/*`` and are not part of the analytic count. XLA rewrites a
+product with a contraction dimension of 1 (e.g. the ``A = 1`` action embedding of Pendulum, or
+the input gradient of a 1-wide output layer) as a broadcast multiply, so the HLO network-dot
+count is slightly (~1-2 % at width 32, less at the thesis widths) below the analytic count.
 """
 
 from __future__ import annotations
@@ -314,6 +317,18 @@ def _operands(s: str) -> tuple[list[str], str]:
     return ops, ""
 
 
+_DTYPE_BYTES = {"f32": 4, "s32": 4, "u32": 4, "f64": 8, "s64": 8, "u64": 8, "f16": 2, "bf16": 2,
+                "s16": 2, "u16": 2, "s8": 1, "u8": 1, "pred": 1}
+
+
+def _nbytes(type_str: str) -> int:
+    """Bytes of an array type like ``f32[256,128]{1,0}`` (0 for tuples / unknown types)."""
+    m = re.match(r"^([a-z]+\d*)\[([\d,]*)\]", type_str)
+    if m is None:
+        return 0
+    return _DTYPE_BYTES.get(m.group(1), 4) * _prod(int(d) for d in m.group(2).split(",") if d)
+
+
 def _prod(xs: Iterable[int]) -> int:
     out = 1
     for x in xs:
@@ -321,11 +336,19 @@ def _prod(xs: Iterable[int]) -> int:
     return out
 
 
-def _dot_category(op_name: str) -> str:
-    """``network/pass`` from JAX's op_name metadata (``transpose(jvp(...))`` marks a backward op)."""
+_NETWORK_MODULES = (("TransitionModel", "transition"), ("ScalarStateActionNet", "reward_or_q"),
+                    ("Policy", "policy"), ("ValueNet", "value"))
+
+
+def _dot_category(op_name: str | None) -> str:
+    """``network/fwd|bwd`` from JAX's op_name metadata (``transpose(jvp(...))`` marks a backward
+    op); ``unlabelled`` for a dot XLA created without metadata (in these programs: network layers
+    with an output or contraction of size 1 that XLA rewrote); ``other/...`` for a dot outside the
+    networks (e.g. the replay's sum-tree prefix sums)."""
+    if not op_name:
+        return "unlabelled"
     net = "other"
-    for key, label in (("TransitionModel", "transition"), ("ScalarStateActionNet", "reward_or_q"),
-                       ("Policy", "policy"), ("ValueNet", "value")):
+    for key, label in _NETWORK_MODULES:
         if key in op_name:
             net = label
             break
@@ -336,11 +359,15 @@ def hlo_stats(hlo_text: str) -> dict[str, Any]:
     """Trip-count-aware statistics of an optimised HLO module (``compiled.as_text()``).
 
     Returns ``dot_flops`` (all dots, each computation weighted by how often it runs: ``while``
-    bodies by ``known_trip_count``, both branches of a ``conditional`` counted), ``dot_flops_once``
+    bodies by ``known_trip_count``, both branches of a ``conditional`` counted),
+    ``network_dot_flops`` (the same without the ``other/*`` categories, i.e. what the analytic
+    matmul count describes), ``dot_flops_once``
     (every computation once: what ``cost_analysis`` sees), ``dots`` (static dot instructions),
-    ``dot_flops_by_category`` (``network/fwd|bwd`` from metadata), ``executed_ops`` (trip-weighted
+    ``dot_flops_by_category`` (``network/fwd|bwd`` from metadata; ``..._once_by_category`` without
+    trip counts), ``executed_ops`` (trip-weighted
     histogram of top-level instructions, i.e. the kernels/thunks the CPU runtime runs; fusion
-    bodies and reducer computations are not top level), ``while_loops`` (trip counts) and
+    bodies and reducer computations are not top level), ``copy_bytes`` and ``largest_copies``
+    (trip-weighted bytes written by top-level ``copy`` instructions), ``while_loops`` (trip counts) and
     ``unknown_trip_counts``.
     """
     comps: dict[str, list[dict]] = {}
@@ -410,13 +437,20 @@ def hlo_stats(hlo_text: str) -> dict[str, Any]:
     dot_flops = dot_once = 0.0
     dots = 0
     by_cat: dict[str, float] = defaultdict(float)
+    by_cat_once: dict[str, float] = defaultdict(float)
     executed: Counter = Counter()
+    copies: Counter = Counter()  # (shape, runs) -> number of such copy instructions
+    copy_bytes = 0.0
     for cname, instrs in comps.items():
         shapes = {ins["name"]: ins["type"] for ins in instrs}
         w, w1 = weight[cname], weight_once[cname]
         for ins in instrs:
             if cname not in nested and ins["opcode"] not in _NOOPS:
                 executed[ins["opcode"]] += w
+                if ins["opcode"] == "copy":
+                    nbytes = _nbytes(ins["type"])
+                    copy_bytes += nbytes * w
+                    copies[(ins["type"].split("{")[0], w)] += 1
             if ins["opcode"] != "dot":
                 continue
             out = _dims(ins["type"])
@@ -432,14 +466,23 @@ def hlo_stats(hlo_text: str) -> dict[str, Any]:
             dot_flops += f * w
             dot_once += f * w1
             op = _OPNAME.search(ins["attrs"])
-            by_cat[_dot_category(op.group(1) if op else "")] += f * w
+            cat = _dot_category(op.group(1) if op else None)
+            by_cat[cat] += f * w
+            by_cat_once[cat] += f * w1
     return {
         "dot_flops": dot_flops,
+        "network_dot_flops": sum(v for k, v in by_cat.items() if not k.startswith("other/")),
         "dot_flops_once": dot_once,
         "dots": dots,
         "dot_flops_by_category": dict(sorted(by_cat.items())),
+        "dot_flops_once_by_category": dict(sorted(by_cat_once.items())),
         "executed_ops": dict(executed.most_common()),
         "executed_ops_total": float(sum(executed.values())),
+        "copy_bytes": copy_bytes,
+        "largest_copies": [{"shape": shape, "runs": runs, "instructions": n,
+                            "bytes_total": n * runs * _nbytes(shape)}
+                           for (shape, runs), n in sorted(copies.items(),
+                                                          key=lambda kv: -kv[1] * kv[0][1] * _nbytes(kv[0][0]))[:8]],
         "while_loops": whiles,
         "unknown_trip_counts": unknown,
     }

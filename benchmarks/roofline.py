@@ -74,9 +74,14 @@ def _rand(key, shape):
     return jax.random.normal(key, shape, jax.numpy.float32)
 
 
-def time_matmul_set(records, calls: int, seed: int = 0) -> dict[str, Any]:
+def time_matmul_set(records, calls: int, inner: int = 10, seed: int = 0) -> dict[str, Any]:
     """All ``records`` (each ``count`` times, every instance on its own operands, so none is CSE'd)
-    in ONE jitted call; median wall time over ``calls``."""
+    ``inner`` times inside ONE jitted call (a ``fori_loop``, so the per-call dispatch of ~100
+    arguments is amortised as it is for U fused updates); median over ``calls`` of the time per set.
+
+    Each pass adds a scalar read from the previous pass's outputs to the left operands, so the
+    products are loop-variant (not hoisted) but independent of each other within a pass (XLA may
+    run them concurrently, as it may run independent parts of the update)."""
     import jax
     import jax.numpy as jnp
 
@@ -84,12 +89,22 @@ def time_matmul_set(records, calls: int, seed: int = 0) -> dict[str, Any]:
     keys = jax.random.split(jax.random.PRNGKey(seed), 2 * len(shapes))
     lhs = [_rand(keys[2 * i], (m, k)) for i, (m, k, n) in enumerate(shapes)]
     rhs = [_rand(keys[2 * i + 1], (k, n)) for i, (m, k, n) in enumerate(shapes)]
-    f = jax.jit(lambda a, b: [jnp.dot(x, y) for x, y in zip(a, b)])
+
+    @jax.jit
+    def f(a, b):
+        def body(_, outs):
+            s = 1e-30 * sum(o[0, 0] for o in outs)
+            return [jnp.dot(x + s, y) for x, y in zip(a, b)]
+
+        init = [jnp.zeros((m, n), jnp.float32) for m, k, n in shapes]
+        return jax.lax.fori_loop(0, inner, body, init)
+
     run = lambda: jax.block_until_ready(f(lhs, rhs))  # noqa: E731
-    times = C.time_calls(run, calls, warmup=2)
+    times = [t / inner for t in C.time_calls(run, calls, warmup=2)]
     flops = sum(2 * m * k * n for m, k, n in shapes)
     t = C.median(times)
-    return {"matmuls": len(shapes), "flops": flops, "times_s": times, "median_s": t, "gflops": flops / t / 1e9}
+    return {"matmuls": len(shapes), "flops": flops, "inner": inner, "times_s": times, "median_s": t,
+            "gflops": flops / t / 1e9}
 
 
 def time_shape_sequential(m: int, k: int, n: int, calls: int, instances: int = 16) -> dict[str, Any]:
@@ -248,6 +263,7 @@ def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_d
             "cost_analysis_flops": xla,
             "cost_analysis_flops_div_U": xla / u,
             "hlo_dot_flops_per_update": hs["dot_flops"] / u,
+            "hlo_network_dot_flops_per_update": hs["network_dot_flops"] / u,
             "hlo_dot_flops_loop_bodies_once": hs["dot_flops_once"],
             "hlo_non_dot_flops_once": xla - hs["dot_flops_once"],
             "hlo_dots": hs["dots"],
@@ -256,6 +272,8 @@ def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_d
         },
         "hlo_ops_per_update": {k: v / u for k, v in hs["executed_ops"].items()},
         "hlo_ops_per_update_total": hs["executed_ops_total"] / u,
+        "hlo_copy_bytes_per_update": hs["copy_bytes"] / u,
+        "hlo_largest_copies": hs["largest_copies"],
         "while_loops": hs["while_loops"],
         "timing": {**timing, "per_update_s": per_update, "achieved_gflops": total / per_update / 1e9},
     }
@@ -307,16 +325,20 @@ def report(results: list[dict[str, Any]], reference: dict[str, Any] | None) -> s
     rows = []
     for r in results:
         x = r["xla"]
+        net = x["hlo_network_dot_flops_per_update"]
         rows.append([r["variant"], C.fmt(r["analytic_total"] / 1e6), C.fmt(r["analytic_matmul"] / 1e6),
-                     C.fmt(x["hlo_dot_flops_per_update"] / 1e6),
-                     f"{x['hlo_dot_flops_per_update'] / r['analytic_matmul']:.3f}",
+                     C.fmt(net / 1e6), f"{net / r['analytic_matmul']:.3f}",
+                     C.fmt((x["hlo_dot_flops_per_update"] - net) / 1e6),
                      C.fmt(x["cost_analysis_flops"] / 1e6), C.fmt(x["cost_analysis_flops_div_U"] / 1e6),
                      f"{x['cost_analysis_flops'] / r['analytic_total']:.3f}"])
-    lines.append(C.format_table(["variant", "analytic MF", "analytic matmul MF", "HLO dots/U MF", "dots/matmul",
-                                 "cost_analysis MF", "cost_analysis/U MF", "cost_analysis/analytic"], rows))
-    lines.append("cost_analysis counts each while-loop body once (the U-update scan and the n-step imagination"
-                 "\nscan), so it is ~one update, not U; its excess over the analytic count is elementwise work"
-                 "\n(activations, biases, losses, replay). 'HLO dots/U' weights loop bodies by trip count.")
+    lines.append(C.format_table(["variant", "analytic MF", "analytic matmul MF", "HLO net dots/U MF",
+                                 "net dots/matmul", "HLO replay dots/U MF", "cost_analysis MF",
+                                 "cost_analysis/U MF", "cost_analysis/analytic"], rows))
+    lines.append("HLO dots: trip-count-weighted dot FLOPs of the optimised HLO / U (net = network layers; replay ="
+                 "\nthe sum tree's prefix-sum matmuls, not in the analytic count). cost_analysis counts each"
+                 "\nwhile-loop body ONCE (the U-update scan, the n-step imagination scan, ...), so it is ~one update,"
+                 "\nnot U (dividing by U is wrong), with the imagination counted as one step; beyond that it adds"
+                 "\nelementwise work (activations, biases, losses, replay arithmetic).")
 
     lines.append("\n--- (b) matmul rates on this machine ---")
     if reference:
@@ -366,7 +388,7 @@ def report(results: list[dict[str, Any]], reference: dict[str, Any] | None) -> s
         per = r["timing"]["per_update_s"] * 1e3
         mm = r["roofline"]["matmul_time_per_update_s"] * 1e3 if "roofline" in r else None
         rp = r["replay_only"]["per_update_s"] * 1e3 if "replay_only" in r else None
-        rest = per - (mm or 0) - (rp or 0)
+        rest = per - mm - rp if mm is not None and rp is not None else None
         rows.append([r["variant"], C.fmt(per), C.fmt(mm), C.fmt(rp), C.fmt(rest)])
     lines.append(C.format_table(["variant", "measured", "matmuls (same shapes)", "replay (sum tree, gathers)",
                                  "rest (elementwise, Adam, dispatch)"], rows))
@@ -378,10 +400,15 @@ def report(results: list[dict[str, Any]], reference: dict[str, Any] | None) -> s
         if a in by_name and b in by_name:
             d = (by_name[a]["timing"]["per_update_s"] - by_name[b]["timing"]["per_update_s"]) * 1e3
             lines.append(f"{what}: {d:+.3f} ms/update")
-    for r in results[:1]:
-        top = list(r["hlo_ops_per_update"].items())[:10]
-        lines.append(f"\ntop executed HLO ops per update ({r['variant']}): "
-                     + ", ".join(f"{k} {v:.0f}" for k, v in top))
+    lines.append("\nHLO op counts (trip-weighted top-level instructions = kernels the CPU runtime launches):")
+    for r in results:
+        top = list(r["hlo_ops_per_update"].items())[:8]
+        big = [c for c in r["hlo_largest_copies"] if c["bytes_total"] >= 1e5][:3]
+        lines.append(f"  {r['variant']}: {r['hlo_ops_per_update_total']:.0f} ops/update ("
+                     + ", ".join(f"{k} {v:.0f}" for k, v in top)
+                     + f"); copies write {r['hlo_copy_bytes_per_update'] / 1e6:.2f} MB/update"
+                     + ("; largest: " + ", ".join(f"{c['instructions']}x {c['shape']} x{c['runs']:.0f} runs"
+                                                  for c in big) if big else ""))
 
     lines.append(f"\n--- thesis protocol: {PROTOCOL['seeds']} seeds x ({PROTOCOL['total_steps']} - "
                  f"{PROTOCOL['learning_starts']}) steps x U={PROTOCOL['updates_per_step']} = {PROTOCOL_UPDATES:,} updates ---")
@@ -427,6 +454,8 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     import jax  # noqa: F401  (after argparse, so --help is fast)
+
+    C.disable_persistent_cache()
 
     overrides = _parse_set(args.set)
     obs_dim, action_dim = ENV_DIMS[args.env]

@@ -32,9 +32,11 @@ RESULT_TAG = "THROUGHPUT_RESULT "
 
 
 def default_steps(num_seeds: int) -> int:
-    """Environment steps per timed chunk: about 200 seed-steps per chunk (at ~7 ms per DMLAC update
-    per seed on a 2-core CPU that is ~14 s per chunk), never fewer than 5 steps."""
-    return max(5, 200 // num_seeds)
+    """Environment steps per timed chunk: ~50 seed-steps (500 updates, ~4 s for DMLAC at ~8 ms per
+    update per seed on a 2-core CPU), and at least 3 steps (32 seeds: 96 seed-steps, ~8 s). With
+    4 chunks per configuration (1 warm-up + 3 timed) and 10-35 s of compilation, the default grid
+    (27 configurations) takes ~15-20 minutes on 2 cores."""
+    return max(3, 50 // num_seeds)
 
 
 def is_gym(env: str) -> bool:
@@ -110,7 +112,9 @@ def _worker_gym(spec: dict[str, Any]) -> dict[str, Any]:
     return {
         "mode": "gymnasium-host-loop", "compile_s": result.compile_seconds, "run_s": result.run_seconds,
         "train_call_s": total_s, "steps_run": result.steps_run,
-        "env_steps_per_s": result.steps_run / result.run_seconds, "obs_dim": result.obs_dim,
+        "env_steps_per_s": result.steps_run / result.run_seconds,
+        # Step 0 < learning_starts = 1 does not update.
+        "updating_steps": result.steps_run - config.learning_starts, "obs_dim": result.obs_dim,
         "action_dim": int(result.action_low.shape[0]), "metrics_finite": finite,
         "note": "overall rate of train(): run_seconds over steps_run (no per-chunk median; includes "
                 "the first step, which does not update, and the per-chunk NaN checks)",
@@ -121,11 +125,16 @@ def _worker_gym(spec: dict[str, Any]) -> dict[str, Any]:
 def worker(spec: dict[str, Any]) -> dict[str, Any]:
     import jax
 
+    C.disable_persistent_cache()
+
     out = _worker_gym(spec) if is_gym(spec["env"]) else _worker_jax(spec)
     u = out["config"]["updates_per_step"]
     n = spec["num_seeds"]
     out["seed_steps_per_s"] = out["env_steps_per_s"] * n
-    out["updates_per_s"] = out["seed_steps_per_s"] * u
+    if "updating_steps" in out:  # Gymnasium: the one non-updating step is inside the timed run
+        out["updates_per_s"] = out["updating_steps"] * n * u / out["run_s"]
+    else:  # pure JAX: every timed step updates
+        out["updates_per_s"] = out["seed_steps_per_s"] * u
     out["ms_per_update_per_seed"] = 1000.0 / out["updates_per_s"]
     out["peak_rss_mib"] = C.peak_rss_mib()
     out["jax_backend"] = jax.default_backend()
@@ -178,7 +187,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--envs", default=",".join(DEFAULT_ENVS),
                    help="comma list: pure-JAX/Brax names or Gymnasium ids (default: %(default)s)")
     p.add_argument("--steps", type=int, default=None,
-                   help="environment steps per timed chunk (default: max(5, 200 // seeds))")
+                   help="environment steps per timed chunk (default: max(3, 50 // seeds))")
     p.add_argument("--repeats", type=int, default=3, help="timed chunks (default: %(default)s)")
     p.add_argument("--replay", default="prioritized", choices=("prioritized", "uniform"))
     p.add_argument("--json", default=None, help="write all raw results here")

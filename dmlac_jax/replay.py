@@ -294,10 +294,13 @@ class ReplayBuffer:
             last = f - 1 - jnp.argmax(positive[:, ::-1], axis=-1)
             child = jnp.clip(child, first, last)
             u = u - jnp.take_along_axis(inclusive - children, child[:, None], axis=-1)[:, 0]
+            mass = jnp.take_along_axis(children, child[:, None], axis=-1)[:, 0]
             node = node * f + child.astype(jnp.int32)
         # Only an empty buffer (no mass anywhere) can end outside the filled slots.
         indices = jnp.clip(node, 0, jnp.maximum(state.size - 1, 0))
-        prob = levels[-1][indices] / total
+        # The leaf mass read during the descent, not re-read from the leaves: a later read could be
+        # scheduled after a priority write and force XLA to copy the whole leaf array.
+        prob = mass / total
         n = jnp.maximum(state.size, 1).astype(jnp.float32)
         log_w = -beta * jnp.log(jnp.maximum(n * prob, 1e-30))
         weights = jnp.exp(log_w - jnp.max(log_w))

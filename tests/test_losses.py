@@ -273,3 +273,21 @@ def test_losses_reject_wrong_shapes(setup):
                                      transition_apply=model_net.apply)
     with pytest.raises(AssertionError):
         losses.lambda_return(jnp.ones(3), jnp.ones(4), 0.9, 0.5)
+
+
+def test_losses_vmap_over_seeds_equals_each_seed(setup):
+    """Per-seed parameters and batches, vmapped, give each seed's own losses."""
+    d = setup
+    keys = jax.random.split(jax.random.PRNGKey(11), 3)
+    params = jax.vmap(lambda k: model_net.init(k, d["s"], d["a"]))(keys)
+    batch = [np.stack([np.roll(d[n], i, axis=0) for i in range(3)]) for n in ("s", "a", "s1", "w")]
+    f = partial(losses.transition_model_loss, transition_apply=model_net.apply)
+    v_loss, v_err = jax.vmap(f)(params, *batch)
+    for i in range(3):
+        loss_i, err_i = f(jax.tree.map(lambda x: x[i], params), *(b[i] for b in batch))
+        _close(v_loss[i], loss_i)
+        _close(v_err[i], err_i)
+    lam = jax.vmap(losses.lambda_return, in_axes=(0, 0, None, 0))(
+        jnp.ones((3, 4)), jnp.zeros((3, 4)), 0.5, jnp.array([0.0, 0.5, 1.0]))
+    _close(lam, [1.0, ref.lambda_return_brute_force([1] * 4, [0] * 4, 0.5, 0.5),
+                 ref.lambda_return_brute_force([1] * 4, [0] * 4, 0.5, 1.0)])

@@ -164,3 +164,43 @@ def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):
     # Experiments without results say so and show no numbers of ours.
     section = text.split("## MountainCarContinuous")[1].split("\n## ")[0]
     assert section.count("| not run |") == 3 and "Command (not run yet)" in section
+
+
+# ---------------------------------------------------------------------- experiment configs
+
+
+def test_transfer_and_gym_protocol_configs():
+    run = _load("run")
+    spec = _load("spec")
+    from dmlac_jax.config import REACHER_TARGET_BOTTOM_RIGHT, REACHER_TARGET_UPPER_LEFT
+
+    exp = spec.EXPERIMENTS["reacher-transfer"]
+    p1, p2, scratch = run.transfer_configs(exp, spec.DMLAC_5, run.Options())
+    assert (p1.total_steps, p1.epsilon_horizon, p1.reacher_target) == (5000, 10_000, REACHER_TARGET_BOTTOM_RIGHT)
+    assert (p2.total_steps, p2.step_offset, p2.epsilon_horizon, p2.learning_starts) == (5000, 5000, 10_000, 100)
+    assert p2.reacher_target == REACHER_TARGET_UPPER_LEFT and (p2.n_step, p2.lam) == (5, 0.5)
+    assert p2.batch_size == 64 and p1.num_seeds == 5
+    assert (scratch.env, scratch.total_steps, scratch.reacher_target) == ("reacher", 5000, REACHER_TARGET_UPPER_LEFT)
+    # --steps scales every phase, the offset and the horizon together.
+    p1, p2, _ = run.transfer_configs(exp, spec.DDPG, run.Options(steps=500))
+    assert (p1.total_steps, p2.total_steps, p2.step_offset, p2.epsilon_horizon) == (500, 500, 500, 1000)
+
+    g = run.gym_config(spec.EXPERIMENTS["gym-protocol"], spec.DMLAC_1, run.Options())
+    assert (g.env, g.time_limit, g.total_steps, g.eval_every, g.eval_env, g.eval_episodes) == \
+        ("pendulum", "standard", 10_000, 1000, "Pendulum-v1", 10)
+
+    m = run.standard_config(spec.EXPERIMENTS["mountaincar"], spec.DMLAC_3, run.Options(steps=800, quick=True))
+    assert (m.total_steps, m.n_step, m.policy_hidden, m.learning_starts) == (800, 3, (16, 16), 200)
+
+
+def test_config_comparison_fills_in_fields_added_since():
+    run = _load("run")
+    from dmlac_jax import Config
+
+    c = Config.preset("pendulum", num_seeds=5)
+    saved = json.loads(c.to_json())
+    saved.pop("eval_episodes", None)  # written before the field existed: the default applies
+    saved["progress"] = False  # allowed to differ on resume
+    assert run._config_diff(saved, c) == []
+    saved["batch_size"] = 64
+    assert run._config_diff(saved, c) == ["batch_size"]

@@ -197,24 +197,28 @@ def _extra_gym(data: dict[str, Any]) -> list[str]:
             continue
         curve = ", ".join(f"{s:,}: {fmt(sum(r) / len(r))}" for s, r in zip(ev["steps"], ev["returns"]))
         train = (e.get("metrics") or {}).get("final_cumulative_reward")
-        rows.append([e["label"], curve, fmt(train["mean"]) if train else "—", fmt_seconds(ev.get("eval_seconds"))])
+        rows.append([e["label"], curve, fmt(train["mean"]) if train else "—"])
     if rows:
         lines += ["", "Deterministic evaluation during training (mean return over seeds at each step), and the "
                       "cumulative training reward:", "",
-                  *_table(["variant", "step: mean evaluation return", "cumulative training reward",
-                           "evaluation time (excluded from wall time)"], rows)]
+                  *_table(["variant", "step: mean evaluation return", "cumulative training reward"], rows)]
     return lines
 
 
-GYM_PROTOCOL_NOTE = (
-    "Protocol: the pure-JAX port of `Pendulum-v1` with Gymnasium's 200-step time limit "
-    "(`time_limit=\"standard\"`; truncation bootstraps), one run of 10,000 steps per variant with the "
-    "thesis' Pendulum settings (ε-greedy over the whole run, B = 256, U = 10, γ = 0.9). Every 1,000 steps the "
-    "greedy policy of each seed is evaluated with `dmlac_jax.evaluate` for 10 episodes of the real "
-    "Gymnasium `Pendulum-v1` (evaluation seeds 10,000 + seed). The library has no evaluation hook, so the "
-    "runner evaluates the agent that `train` is about to checkpoint (it wraps `dmlac_jax.checkpoint.save` "
-    "for the duration of the call); training itself is untouched, and the evaluation time is excluded "
-    "from the wall time.")
+def gym_protocol_note(data: dict[str, Any] | None) -> str:
+    every, episodes, steps = spec.GYM_EVAL_EVERY, spec.GYM_EVAL_EPISODES, spec.EXPERIMENTS["gym-protocol"].steps
+    for e in (data or {}).get("variants", {}).values():
+        if e.get("eval", {}).get("steps"):
+            every, episodes, steps = e["eval"]["every"], e["eval"]["episodes"], e["total_steps"]
+            break
+    return (
+        "Protocol: the pure-JAX port of `Pendulum-v1` with Gymnasium's 200-step time limit "
+        "(`time_limit=\"standard\"`; truncation bootstraps), one run of "
+        f"{steps:,} steps per variant with the thesis' Pendulum settings (ε-greedy decaying over the whole run, "
+        f"B = 256, U = 10, γ = 0.9). Every {every:,} steps `train` itself (`Config.eval_every`) evaluates the "
+        f"greedy, clipped policy of each seed for {episodes} episodes of the real Gymnasium `Pendulum-v1` "
+        "(env seeds 10,000 + step + seed); the table's headline is the last evaluation. The wall time "
+        "includes these evaluations.")
 
 
 EXTRAS = {"pendulum-episodic": _extra_episodic, "mountaincar": _extra_mountaincar,
@@ -265,7 +269,7 @@ def render(results_root: str = DEFAULT_RESULTS_ROOT, out_path: str = DEFAULT_OUT
             if warn:
                 sec += [warn, ""]
         if name == "gym-protocol":
-            sec += [GYM_PROTOCOL_NOTE, ""]
+            sec += [gym_protocol_note(data), ""]
         sec += [f"Headline: {exp.headline}" + (f" (thesis figure {exp.thesis_figure})." if exp.thesis_figure
                                                 else "."), ""]
         sec += _main_table(exp, data)

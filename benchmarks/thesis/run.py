@@ -4,7 +4,8 @@
 Usage::
 
     python benchmarks/thesis/run.py EXPERIMENT [--seeds N] [--steps N] [--quick] [--force]
-                                    [--out-root DIR] [--variants a,b] [--no-progress] [--dry-run]
+                                    [--out-root DIR] [--variants a,b] [--seed S] [--eval-episodes K]
+                                    [--no-progress] [--dry-run] [--xla-cache DIR]
 
 EXPERIMENT is one of ``pendulum``, ``pendulum-episodic``, ``mountaincar``, ``reacher``,
 ``reacher-transfer``, ``gym-protocol`` or ``all`` (every one of them, in that order).
@@ -22,6 +23,13 @@ deletes the experiment's selected run directories and starts them afresh). Outpu
         experiment.json       the same with per-seed values, extras, the command, figure names
         *.png                 the experiment's figures
 
+``reacher-transfer`` writes ``<variant>-phase1`` (preset ``reacher-transfer``), ``<variant>-phase2``
+(``train(phase2_config, init=phase1_result)``; phase 1's agent is restored from its finished
+checkpoint when an earlier invocation trained it) and ``scratch-<variant>`` (the second target
+learnt from scratch) unless the ``reacher`` experiment's finished runs can stand in for it.
+``gym-protocol`` trains with ``Config.eval_every``, so ``train`` itself evaluates the greedy policy in
+the real Gymnasium ``Pendulum-v1`` every 1,000 steps; the evaluations also go to ``evals.json``.
+
 ``--steps N`` replaces the experiment's length (per phase for reacher-transfer) and scales every
 phase's ``total_steps`` (and the transfer's step offset and epsilon horizon, and gym-protocol's
 evaluation interval) by ``N / length``. ``--quick`` swaps in tiny networks (16 units), B = 16,
@@ -33,7 +41,6 @@ results into ``docs/RESULTS.md``.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import datetime
 import importlib.util
@@ -43,7 +50,6 @@ import shlex
 import shutil
 import sys
 import time
-import types
 from typing import Any
 
 import numpy as np
@@ -194,17 +200,16 @@ def gym_eval_every(exp, opts: Options) -> int:
     return scaled(spec.GYM_EVAL_EVERY, scale_factor(exp, opts))
 
 
+def gym_eval_episodes(opts: Options) -> int:
+    return opts.eval_episodes or (2 if opts.quick else spec.GYM_EVAL_EPISODES)
+
+
 def gym_config(exp, variant, opts: Options):
-    every = gym_eval_every(exp, opts)
+    """The pure-JAX Pendulum port with Gymnasium's 200-step limit, evaluated by ``train`` itself
+    (``eval_every``) in the real ``Pendulum-v1`` every 1,000 steps (scaled with --steps)."""
     return build_config(exp.preset, variant, opts, total_steps=scaled(exp.steps, scale_factor(exp, opts)),
-                        time_limit="standard", chunk_size=every)
-
-
-def gym_eval_steps(total_steps: int, every: int) -> list[int]:
-    steps = list(range(every, total_steps + 1, every))
-    if not steps or steps[-1] != total_steps:
-        steps.append(total_steps)
-    return steps
+                        time_limit="standard", eval_every=gym_eval_every(exp, opts), eval_env=spec.GYM_EVAL_ENV,
+                        eval_episodes=gym_eval_episodes(opts))
 
 
 # ------------------------------------------------------------------------------ one variant
@@ -216,8 +221,16 @@ def _resumable_fields() -> set[str]:
     return RESUMABLE | set(getattr(ckpt, "_RESUMABLE_DIFFERENCES", ()))
 
 
+def _normalised(saved: dict[str, Any]) -> dict[str, Any]:
+    """A saved config dict with the defaults of fields added to Config since it was written (as
+    ``Config.from_dict`` fills them in when the library resumes), in JSON form."""
+    from dmlac_jax import Config
+
+    return {**json.loads(Config().to_json()), **json.loads(json.dumps(saved))}
+
+
 def _config_diff(saved: dict[str, Any], config) -> list[str]:
-    mine, allowed = json.loads(config.to_json()), _resumable_fields()
+    saved, mine, allowed = _normalised(saved), json.loads(config.to_json()), _resumable_fields()
     return sorted(k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k) and k not in allowed)
 
 
@@ -278,12 +291,12 @@ def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | 
             meta["error"] = str(e)
         _write_json(runner_path, meta)
         raise
-    wall = time.perf_counter() - t0 - float(extra.get("excluded_seconds", 0.0))
+    wall = time.perf_counter() - t0
     save_run(result, run_dir, steps_run=result.steps_run, title=title)
     session.update(wall_seconds=wall, compile_seconds=result.compile_seconds, run_seconds=result.run_seconds,
-                   steps_run=result.steps_run, outcome="complete", **{k: v for k, v in extra.items()})
+                   steps_run=result.steps_run, outcome="complete", **extra)
     meta["sessions"].append(session)
-    for key in ("wall_seconds", "compile_seconds", "run_seconds", "excluded_seconds"):
+    for key in ("wall_seconds", "compile_seconds", "run_seconds"):
         meta[key] = sum(float(s.get(key, 0.0) or 0.0) for s in meta["sessions"])
     meta["status"] = "complete"
     meta.pop("error", None)
@@ -304,6 +317,15 @@ def restore_finished(run_dir: str, config):
         raise RunnerError(f"{run_dir} is finished but its checkpoint/ is gone, so its agent cannot be restored; "
                           "pass --force to retrain it")
     _check_run_dir(run_dir, config)
+    try:
+        from dmlac_jax import load_result
+    except ImportError:  # older library: resuming a finished checkpoint restores it without training
+        load_result = None
+    if load_result is not None:
+        result = load_result(checkpoint_dir)
+        if result.rewards.shape[1] != config.total_steps:
+            raise RunnerError(f"{checkpoint_dir} holds {result.rewards.shape[1]} of {config.total_steps} steps")
+        return result
     result = train(config, checkpoint_dir=checkpoint_dir, resume=True)
     if result.steps_run != 0:
         raise RunnerError(f"restoring {checkpoint_dir} unexpectedly trained {result.steps_run} steps")
@@ -313,75 +335,16 @@ def restore_finished(run_dir: str, config):
 # ------------------------------------------------------------------- gym-protocol evaluation
 
 
-@contextlib.contextmanager
-def checkpoint_hook(checkpoint_dir: str, callback):
-    """Call ``callback(step, loop_state)`` every time ``train`` writes a checkpoint to ``checkpoint_dir``,
-    before it is written.
-
-    The library has no per-chunk hook; ``train`` calls ``dmlac_jax.checkpoint.save(dir, config,
-    states, t_done, logs)`` after every chunk, so this wraps that function for the duration of the
-    ``with`` block. Running the callback before the save keeps resuming sound: a chunk whose
-    evaluation was not recorded is never checkpointed, so a resumed run redoes it (bit-identical on
-    the JAX path) and evaluates it.
-    """
-    from dmlac_jax import checkpoint as ckpt
-
-    original = ckpt.save
-    target = os.path.abspath(checkpoint_dir)
-    calls = {"n": 0}
-
-    def save(directory, config, state, step, logs):
-        if os.path.abspath(directory) == target:
-            calls["n"] += 1
-            callback(int(step), state)
-        return original(directory, config, state, step, logs)
-
-    ckpt.save = save
-    try:
-        yield calls
-    finally:
-        ckpt.save = original
-
-
-class GymEvaluator:
-    """Deterministic evaluation in the Gymnasium env every ``every`` steps, persisted to evals.json."""
-
-    def __init__(self, run_dir: str, config, every: int, episodes: int, env_id: str = spec.GYM_EVAL_ENV):
-        from dmlac_jax.train import build_env
-
-        self.path = os.path.join(run_dir, EVALS_FILE)
-        self.config, self.every, self.episodes, self.env_id = config, every, episodes, env_id
-        self.wanted = gym_eval_steps(config.total_steps, every)
-        env_spec = build_env(config).spec
-        self.obs_dim = env_spec.obs_dim
-        self.action_low = np.asarray(env_spec.action_low, np.float32)
-        self.action_high = np.asarray(env_spec.action_high, np.float32)
-        self.data = _read_json(self.path) or {"env_id": env_id, "episodes": episodes, "every": every,
-                                               "steps": {}, "eval_seconds": 0.0}
-        self.seconds_this_call = 0.0
-
-    def evaluate_agent(self, step: int, agent) -> None:
-        from dmlac_jax import evaluate
-
-        t0 = time.perf_counter()
-        proxy = types.SimpleNamespace(config=self.config, agent=agent, obs_dim=self.obs_dim,
-                                      action_low=self.action_low, action_high=self.action_high)
-        means = evaluate(proxy, self.env_id, episodes=self.episodes)
-        dt = time.perf_counter() - t0
-        self.seconds_this_call += dt
-        self.data["steps"][str(step)] = [float(x) for x in means]
-        self.data["eval_seconds"] = float(self.data.get("eval_seconds", 0.0)) + dt
-        _write_json(self.path, self.data)
-        _log(f"  eval at step {step}: {self.env_id} mean return {float(np.mean(means)):.1f} ({dt:.1f} s)")
-
-    def on_checkpoint(self, step: int, loop_state) -> None:
-        if step in self.wanted:
-            import jax
-
-            self.evaluate_agent(step, jax.device_get(loop_state.learner.agent))
-
-    def missing(self) -> list[int]:
-        return [s for s in self.wanted if str(s) not in self.data["steps"]]
+def write_evaluations(run_dir: str, result) -> dict[str, Any]:
+    """``evals.json``: the periodic evaluations ``train`` made (``TrainResult.evaluations``)."""
+    c = result.config
+    ev = result.evaluations or {}
+    steps = [int(x) for x in np.asarray(ev.get("step", []))]
+    returns = np.asarray(ev.get("returns", np.zeros((c.num_seeds, 0))), dtype=float)  # [num_seeds, K]
+    data = {"env_id": c.eval_env, "episodes": c.eval_episodes, "every": c.eval_every,
+            "steps": {str(s): [float(x) for x in returns[:, k]] for k, s in enumerate(steps)}}
+    _write_json(os.path.join(run_dir, EVALS_FILE), data)
+    return data
 
 
 # ------------------------------------------------------------------------------ experiments
@@ -398,13 +361,16 @@ def _selected(exp, opts: Options):
 
 
 def _title(exp, opts: Options, what: str = "") -> str:
+    """``"<short name>: <what>"``, and a second line naming non-thesis settings."""
     tags = []
     if opts.quick:
-        tags.append("quick")
+        tags.append("--quick smoke test")
     if opts.steps is not None:
         tags.append(f"--steps {opts.steps}")
-    t = exp.title if not what else f"{exp.title}: {what}"
-    return t + (f" [{', '.join(tags)}]" if tags else "")
+    if opts.seeds != 5:
+        tags.append(f"{opts.seeds} seed{'s' if opts.seeds != 1 else ''}")
+    t = exp.short if not what else f"{exp.short}: {what}"
+    return t + (f"\n[{', '.join(tags)}]" if tags else "")
 
 
 def _force_clean(dirs: list[str], opts: Options) -> None:
@@ -482,7 +448,7 @@ def _reacher_baseline(opts: Options, variant, scratch_cfg) -> str | None:
     meta = _read_json(os.path.join(run_dir, RUNNER_FILE))
     if not meta or meta.get("status") != "complete":
         return None
-    saved, mine = meta["config"], json.loads(scratch_cfg.to_json())
+    saved, mine = _normalised(meta["config"]), json.loads(scratch_cfg.to_json())
     diff = {k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k)} - _SCRATCH_IGNORED - _resumable_fields()
     if diff or saved["total_steps"] < scratch_cfg.total_steps:
         return None
@@ -490,43 +456,27 @@ def _reacher_baseline(opts: Options, variant, scratch_cfg) -> str | None:
 
 
 def run_gym(exp, opts: Options) -> list[str]:
-    from dmlac_jax.results_io import CHECKPOINT_DIR
-
     exp_dir = os.path.join(opts.out_root, exp.name)
     variants = _selected(exp, opts)
     _force_clean([os.path.join(exp_dir, v.key) for v in variants], opts)
-    episodes = opts.eval_episodes or (2 if opts.quick else spec.GYM_EVAL_EPISODES)
-    every = gym_eval_every(exp, opts)
     failures = []
     for v in variants:
         config = gym_config(exp, v, opts)
         if opts.dry_run:
-            _print_dry(exp.name, v.key, config, f"evaluate every {every} steps, {episodes} episodes")
+            _print_dry(exp.name, v.key, config)
             continue
         run_dir = os.path.join(exp_dir, v.key)
-        if variant_status(run_dir) == "complete":
-            run_variant(run_dir, config, opts)
-            continue
-        _check_run_dir(run_dir, config)
-        os.makedirs(run_dir, exist_ok=True)
-        evaluator = GymEvaluator(run_dir, config, every, episodes)
-        if evaluator.data.get("episodes") != episodes or evaluator.data.get("every") != every:
-            raise RunnerError(f"{run_dir}/{EVALS_FILE} was written with other evaluation settings; --force")
-        try:
-            with checkpoint_hook(os.path.join(run_dir, CHECKPOINT_DIR), evaluator.on_checkpoint) as calls:
-                def after(result, evaluator=evaluator, calls=calls, config=config):
-                    if result.steps_run and not calls["n"]:
-                        raise RuntimeError("the checkpoint hook never fired: dmlac_jax.train no longer calls "
-                                           "dmlac_jax.checkpoint.save per chunk; the periodic evaluation needs "
-                                           "another hook")
-                    missing = evaluator.missing()
-                    if missing and missing[-1] == config.total_steps:  # e.g. evals.json lost after the run
-                        evaluator.evaluate_agent(config.total_steps, result.agent)
-                        missing = evaluator.missing()
-                    return {"eval_seconds": evaluator.seconds_this_call,
-                            "excluded_seconds": evaluator.seconds_this_call, "missing_evals": missing}
 
-                run_variant(run_dir, config, opts, title=_title(exp, opts, v.label), after_train=after)
+        def after(result, run_dir=run_dir, config=config):
+            data = write_evaluations(run_dir, result)
+            wanted = range(config.eval_every, config.total_steps + 1, config.eval_every)  # as train() does
+            missing = [t for t in wanted if str(t) not in data["steps"]]
+            if missing:
+                raise RuntimeError(f"train() returned no evaluation at steps {missing}")
+            return {}
+
+        try:
+            run_variant(run_dir, config, opts, title=_title(exp, opts, v.label), after_train=after)
         except Exception as e:  # noqa: BLE001
             if isinstance(e, RunnerError):
                 raise
@@ -660,7 +610,7 @@ def _summarize_transfer(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -
             entry["metrics"] = {"phase2_cumulative_reward": _metric(p2)}
             entry["headline_metric"] = "phase2_cumulative_reward"
             phase2_curves.append((v.label, run2.cumulative_rewards, offset))
-            compare.append((f"{v.label}, transfer", run2.cumulative_rewards))
+            compare.append((v.label, "transfer", run2.cumulative_rewards))
             if run1 is not None:
                 entry["metrics"]["phase1_cumulative_reward"] = _metric(run1.rewards.sum(axis=1))
                 both = np.concatenate([run1.rewards, run2.rewards], axis=1)
@@ -683,7 +633,7 @@ def _summarize_transfer(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -
             if os.path.relpath(source, exp_dir).startswith("scratch-"):
                 entry["scratch_wall_seconds"] = float(meta_s.get("wall_seconds", 0.0))
             scratch_sources.add(how)
-            compare.append((f"{v.label}, from scratch", np.cumsum(run_s.rewards[:, :n], axis=1)))
+            compare.append((v.label, "from scratch", np.cumsum(run_s.rewards[:, :n], axis=1)))
     out["notes"] += [f"from-scratch comparison: {h}" for h in sorted(scratch_sources)]
     if phase2_curves:
         offset = phase2_curves[0][2]
@@ -694,9 +644,8 @@ def _summarize_transfer(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -
                     x_start=offset + 1)
     if compare:
         out["figures"]["transfer_vs_scratch"] = "transfer_vs_scratch.png"
-        plot_curves(compare, os.path.join(exp_dir, "transfer_vs_scratch.png"),
-                    title=_title(exp, opts, "second target: transfer vs from scratch"),
-                    xlabel="steps on the second target", ylabel="cumulative reward", band=False)
+        _plot_transfer_vs_scratch(compare, os.path.join(exp_dir, "transfer_vs_scratch.png"),
+                                  _title(exp, opts, "second target, transfer vs from scratch"))
     if full:
         out["figures"]["full_cumulative_reward"] = "full_cumulative_reward.png"
         plot_curves(full, os.path.join(exp_dir, "full_cumulative_reward.png"),
@@ -704,13 +653,36 @@ def _summarize_transfer(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -
                     xlabel="environment step (global)", ylabel="cumulative reward")
 
 
+def _plot_transfer_vs_scratch(curves, path: str, title: str) -> None:
+    """Mean cumulative reward over seeds: one colour per variant, solid for transfer (phase 2),
+    dashed for learning the same target from scratch."""
+    import matplotlib.pyplot as plt
+
+    from dmlac_jax import plotting
+
+    fig, ax = plt.subplots(figsize=plotting.FIGSIZE, constrained_layout=True)
+    labels = list(dict.fromkeys(label for label, _, _ in curves))
+    for label, how, c in curves:
+        c = np.asarray(c, dtype=float)
+        n = c.shape[0]
+        ax.plot(np.arange(1, c.shape[1] + 1), c.mean(0), color=f"C{labels.index(label) % 10}", lw=1.8,
+                ls="-" if how == "transfer" else "--",
+                label=f"{label}, {how} ({n} seed{'s' if n != 1 else ''})")
+    ax.set_xlabel("steps on the second target")
+    ax.set_ylabel("cumulative reward (mean over seeds)")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    fig.savefig(path, dpi=plotting.DPI)
+    plt.close(fig)
+
+
 def _gym_entry(run_dir: str, run, meta, entry: dict[str, Any]) -> None:
     evals = _read_json(os.path.join(run_dir, EVALS_FILE)) or {"steps": {}}
     steps = sorted(int(s) for s in evals["steps"])
     entry["eval"] = {"env_id": evals.get("env_id"), "episodes": evals.get("episodes"),
                      "every": evals.get("every"), "steps": steps,
-                     "returns": [evals["steps"][str(s)] for s in steps],
-                     "eval_seconds": float(evals.get("eval_seconds", 0.0))}
+                     "returns": [evals["steps"][str(s)] for s in steps]}
     if steps:
         entry["metrics"]["final_eval_return"] = _metric(evals["steps"][str(steps[-1])])
         entry["metrics"]["final_eval_return"]["step"] = steps[-1]
@@ -731,12 +703,13 @@ def _plot_gym_evals(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -> No
         x = np.asarray(ev["steps"])
         r = np.asarray(ev["returns"], dtype=float)  # [evals, seeds]
         color = f"C{i % 10}"
-        ax.plot(x, r.mean(1), color=color, lw=1.8, marker="o", ms=4, label=f"{label} ({r.shape[1]} seeds)")
+        n = r.shape[1]
+        ax.plot(x, r.mean(1), color=color, lw=1.8, marker="o", ms=4, label=f"{label} ({n} seed{'s' if n != 1 else ''})")
         if r.shape[1] > 1:
             ax.fill_between(x, r.min(1), r.max(1), color=color, alpha=0.18, lw=0)
     ax.set_xlabel("environment step")
-    ax.set_ylabel(f"mean return of the greedy policy ({series[0][1]['episodes']} episodes)")
-    ax.set_title(_title(exp, opts, f"evaluation in {series[0][1]['env_id']} (mean, min-max band)"))
+    ax.set_ylabel(f"return of the greedy policy (mean of {series[0][1]['episodes']} episodes)")
+    ax.set_title(_title(exp, opts, f"greedy policy in {series[0][1]['env_id']} (mean, min-max)"))
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
     fig.savefig(os.path.join(exp_dir, "eval_return.png"), dpi=plotting.DPI)

@@ -28,6 +28,7 @@ DDPG = Variant("ddpg", {"algo": "ddpg"}, "DDPG")
 class Experiment:
     name: str
     title: str
+    short: str  # for figure titles
     preset: str
     steps: int  # the length --steps replaces (per phase for reacher-transfer)
     variants: tuple[Variant, ...]
@@ -39,26 +40,30 @@ class Experiment:
 
 
 EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
-    Experiment("pendulum", "Pendulum (continuing, 2,500 steps)", "pendulum", 2_500, (DMLAC_1, DDPG),
+    Experiment("pendulum", "Pendulum (continuing, 2,500 steps)", "Pendulum", "pendulum", 2_500, (DMLAC_1, DDPG),
                "6.2", {"dmlac-1step": -5_800.0, "ddpg": -8_000.0},
                "thesis: DMLAC best ≈ −5,200, worst ≈ −6,650; DDPG ≈ −6,900 … −9,600"),
-    Experiment("pendulum-episodic", "Episodic Pendulum (4,000 steps)", "pendulum-episodic", 4_000,
+    Experiment("pendulum-episodic", "Episodic Pendulum (4,000 steps)", "Episodic Pendulum",
+               "pendulum-episodic", 4_000,
                (DMLAC_1, DDPG), "6.3, 6.4", {"dmlac-1step": -10_150.0, "ddpg": -12_800.0},
                "thesis: DMLAC needed on average about 400 fewer steps than DDPG to finish the first episode"),
-    Experiment("mountaincar", "MountainCarContinuous (8,000 steps)", "mountaincar", 8_000,
+    Experiment("mountaincar", "MountainCarContinuous (8,000 steps)", "MountainCarContinuous",
+               "mountaincar", 8_000,
                (DMLAC_1, DMLAC_3, DDPG), "6.6",
                {"dmlac-1step": 6_700.0, "dmlac-3step": 6_650.0, "ddpg": 5_500.0}),
-    Experiment("reacher", "Reacher (8,000 steps)", "reacher", 8_000, (DMLAC_1, DMLAC_5, DDPG), "6.8",
+    Experiment("reacher", "Reacher (8,000 steps)", "Reacher", "reacher", 8_000, (DMLAC_1, DMLAC_5, DDPG), "6.8",
                {"dmlac-1step": -1_700.0, "dmlac-5step": -1_645.0, "ddpg": -2_100.0}),
-    Experiment("reacher-transfer", "Reacher transfer (5,000 + 5,000 steps)", "reacher-transfer", 5_000,
+    Experiment("reacher-transfer", "Reacher transfer (5,000 + 5,000 steps)", "Reacher transfer",
+               "reacher-transfer", 5_000,
                (DMLAC_1, DMLAC_5, DDPG), "6.9",
                {"dmlac-1step": -470.0, "dmlac-5step": -455.0, "ddpg": -1_030.0},
                "thesis: cumulative reward over the second phase (t = 5,000 … 10,000)",
                headline="cumulative reward over the second phase"),
     Experiment("gym-protocol", "Pendulum-v1, Gymnasium protocol (200-step episodes, 10,000 steps)",
+               "Gymnasium protocol",
                "pendulum", 10_000, (DMLAC_1, DDPG), None, None,
                "beyond the thesis: no reference numbers",
-               headline="final deterministic evaluation return (Pendulum-v1, 10 episodes)"),
+               headline="the last deterministic evaluation return in Pendulum-v1 (mean over the evaluation episodes)"),
 )}
 
 ORDER: tuple[str, ...] = tuple(EXPERIMENTS)
@@ -68,7 +73,8 @@ ORDER: tuple[str, ...] = tuple(EXPERIMENTS)
 # t = 5001 ... 5099) precede learning in the second phase.
 TRANSFER_PHASE2_LEARNING_STARTS = 100
 
-# gym-protocol: evaluate every EVAL_EVERY environment steps (scaled with --steps) for EVAL_EPISODES.
+# gym-protocol: train() evaluates (Config.eval_every) every GYM_EVAL_EVERY environment steps (scaled
+# with --steps) for GYM_EVAL_EPISODES episodes of GYM_EVAL_ENV.
 GYM_EVAL_ENV = "Pendulum-v1"
 GYM_EVAL_EVERY = 1_000
 GYM_EVAL_EPISODES = 10

@@ -74,12 +74,9 @@ class DMLAC(AgentBase):
         c, nets, opts = self.config, self.networks, self.optimizers
         apply = {name: net.apply for name, net in nets.items()}
         k_model, k_reward, k_value = jax.random.split(key, 3)
-        if self.prioritized:
-            model_sample = self._draw(replay_state, k_model, MODEL_STREAM)
-            reward_sample = self._draw(replay_state, k_reward, REWARD_STREAM)
-            value_sample = self._draw(replay_state, k_value, VALUE_STREAM)
-        else:
-            model_sample = reward_sample = value_sample = self._draw(replay_state, k_model, 0)
+        # Each stream is drawn just before its use and rewritten right after it: the streams are
+        # independent, and this order lets XLA update every sum tree in place.
+        model_sample = self._draw(replay_state, k_model, MODEL_STREAM)
 
         # Transition model, eq. 4.2.
         b = model_sample.batch
@@ -87,13 +84,18 @@ class DMLAC(AgentBase):
             partial(losses.transition_model_loss, transition_apply=apply["transition"]), has_aux=True
         )(state.transition.params, b.obs, b.action, b.next_obs, model_sample.weights)
         transition = gradient_step(state.transition, grads, opts["transition"])
+        replay_state = self._write_priorities(replay_state, MODEL_STREAM, model_sample.indices, model_err)
 
-        # Reward model, eq. 4.1.
+        # Reward model, eq. 4.1 (with uniform replay, on Algorithm 1's single minibatch).
+        reward_sample = self._draw(replay_state, k_reward, REWARD_STREAM) if self.prioritized else model_sample
         b = reward_sample.batch
         (reward_loss, reward_err), grads = jax.value_and_grad(
             partial(losses.reward_model_loss, reward_apply=apply["reward"]), has_aux=True
         )(state.reward.params, b.obs, b.action, b.reward, reward_sample.weights)
         reward = gradient_step(state.reward, grads, opts["reward"])
+        replay_state = self._write_priorities(replay_state, REWARD_STREAM, reward_sample.indices, reward_err)
+
+        value_sample = self._draw(replay_state, k_value, VALUE_STREAM) if self.prioritized else model_sample
 
         # Policy, ascent of eq. 4.8 through the updated models and the online value function.
         obs = value_sample.batch.obs
@@ -117,8 +119,6 @@ class DMLAC(AgentBase):
         )(state.value.params, obs, targets, value_sample.weights)
         value = soft_update(gradient_step(state.value, grads, opts["value"]), c.tau)
 
-        replay_state = self._write_priorities(replay_state, MODEL_STREAM, model_sample.indices, model_err)
-        replay_state = self._write_priorities(replay_state, REWARD_STREAM, reward_sample.indices, reward_err)
         replay_state = self._write_priorities(replay_state, VALUE_STREAM, value_sample.indices, td_error)
 
         new_state = DMLACState(policy=policy, value=value, transition=transition, reward=reward)

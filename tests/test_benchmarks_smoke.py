@@ -1,0 +1,161 @@
+"""Fast checks of the benchmark scripts' pieces: the analytic FLOP count against a hand
+computation and against XLA's own counts, the HLO parser, and the throughput helpers.
+``benchmarks/`` is not a package, so it is put on ``sys.path``."""
+
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+
+import _common  # noqa: E402
+import flops  # noqa: E402
+import throughput  # noqa: E402
+from dmlac_jax import Config  # noqa: E402
+from dmlac_jax.agents import make_agent  # noqa: E402
+from dmlac_jax.replay import example_transition  # noqa: E402
+
+S, A = 3, 1  # Pendulum
+
+
+def _config(algo="dmlac", **kw):
+    return Config.preset("pendulum", algo=algo, **kw)
+
+
+# ----------------------------------------------------------------- analytic count by hand
+
+
+def test_analytic_flops_match_a_hand_count_of_a_width_4_network():
+    # One hidden layer of width 4 everywhere; B = 2 (so FLOPs = 2 * B * MACs = 4 * MACs), n = 2.
+    c = _config(policy_hidden=(4,), value_hidden=(4,), embed_dim=4, sa_hidden=(4,), batch_size=2,
+                n_step=2, replay_capacity=16)
+    t = flops.update_flops(c, S, A)
+    # MACs per example:  policy 3*4 + 4*1 = 16;  value 3*4 + 4*1 = 16;
+    # transition: s-embed 3*4 + a-embed 1*4 + (4+4)*4 + 4*3 = 12 + 4 + 32 + 12 = 60;
+    # reward: 12 + 4 + 32 + 4*1 = 52.
+    assert t["model.transition.fwd"] == 4 * 60
+    # weight grads of all layers (60) + input grads of the layers after the concatenation (32 + 12).
+    assert t["model.transition.bwd"] == 4 * (60 + 32 + 12)
+    assert t["model.reward.bwd"] == 4 * (52 + 32 + 4)
+    assert t["policy.fwd"] == 4 * (16 + 52 + 60 + 16)
+    # Frozen nets, input grads only: V all layers (16); M_T and M_r all but the state embedding.
+    assert t["policy.bwd_frozen"] == 4 * (16 + (4 + 32 + 12) + (4 + 32 + 4))
+    # Policy trained: weight grads (16) + input grad of its second layer (4).
+    assert t["policy.bwd_policy"] == 4 * (16 + 4)
+    assert t["value.fwd"] == 4 * 16 and t["value.bwd"] == 4 * (16 + 4)
+    # n = 2 imagined steps of mu' + M_r + M_T on B rows; V' on n * B = 4 rows.
+    assert t["target.imagine"] == 2 * 4 * (16 + 52 + 60)
+    assert t["target.bootstrap"] == 2 * (2 * 2) * 16
+    # Parameters: policy 12+4 + 4+1 = 21, value 21, transition 16 + 8 + 36 + 15 = 75, reward 65.
+    assert t["adam"] == flops.ADAM_FLOPS_PER_PARAM * (21 + 21 + 75 + 65)
+    assert t["soft_update"] == flops.SOFT_UPDATE_FLOPS_PER_PARAM * (21 + 21)
+
+    d = flops.update_flops(c.replace(algo="ddpg"), S, A)
+    q = 52  # Q has the reward model's shape
+    assert d["critic.target"] == 4 * (16 + q)
+    assert d["critic.bwd"] == 4 * (q + 32 + 4)
+    assert d["actor.bwd_frozen"] == 4 * (4 + 32 + 4)
+    assert d["actor.bwd_policy"] == 4 * (16 + 4)
+
+
+def test_analytic_flops_without_embedding_and_deeper_nets():
+    c = _config(policy_hidden=(4, 2), value_hidden=(4,), embed_dim=4, sa_hidden=(), embedding=False,
+                batch_size=1, replay_capacity=16)
+    t = flops.update_flops(c, S, A)
+    # transition: (3+1)*4 + 4*3 = 28 MACs; trained: weight grads 28 + input grad of its last layer 12.
+    assert t["model.transition.fwd"] == 2 * 28
+    assert t["model.transition.bwd"] == 2 * (28 + 12)
+    # Frozen w.r.t. the action: without embedding the first layer reads s || a, so all layers.
+    assert t["policy.bwd_frozen"] == 2 * (16 + 28 + (16 + 4))
+    # policy 3*4 + 4*2 + 2*1 = 22 MACs; input grads of layers 2 and 3: 8 + 2.
+    assert t["policy.bwd_policy"] == 2 * (22 + 10)
+
+
+# ------------------------------------------------------------------------ the HLO parser
+
+
+def test_hlo_stats_weights_loop_bodies_by_trip_count():
+    m, k, n, trips = 8, 16, 4, 7
+
+    def f(x, w1, w2):
+        return jax.lax.scan(lambda c, _: (jnp.tanh(c @ w2), None), x @ w1, None, length=trips)[0]
+
+    compiled = jax.jit(f).lower(jnp.ones((m, k)), jnp.ones((k, n)), jnp.ones((n, n))).compile()
+    hs = flops.hlo_stats(compiled.as_text())
+    assert hs["dot_flops"] == 2 * m * k * n + trips * 2 * m * n * n
+    assert hs["dot_flops_once"] == 2 * m * k * n + 2 * m * n * n
+    assert hs["unknown_trip_counts"] == 0
+    # cost_analysis sees the loop body once, too.
+    assert flops.xla_cost_flops(compiled) < hs["dot_flops"]
+
+
+# ---------------------------------------------------------------- against XLA's own counts
+
+SMALL = dict(batch_size=32, policy_hidden=(32, 32), value_hidden=(32, 32), embed_dim=32, sa_hidden=(32,),
+             replay_capacity=256)
+
+
+def _compiled_update(config):
+    agent = make_agent(config, S, [-2.0], [2.0])
+    state = agent.init(jax.random.PRNGKey(0))
+    replay = agent.replay_buffer.init(example_transition(S, A))
+    return jax.jit(agent.update).lower(state, replay, jax.random.PRNGKey(1)).compile()
+
+
+@pytest.mark.parametrize("algo", ["dmlac", "ddpg"])
+def test_analytic_count_agrees_with_xla(algo):
+    """Uniform replay, U = 1, n_step = 1: no loop whose body XLA's cost_analysis would count once
+    instead of trip-count times, and no sum-tree matmuls. cost_analysis also counts elementwise
+    work (activations, biases, losses, Adam), so it lies a little above the analytic count (~10 %
+    at width 32; ~3-8 % at the thesis widths); the trip-weighted HLO dot count matches the analytic
+    matmul count to ~1 % (XLA turns products with a size-1 contraction into multiplies)."""
+    c = _config(algo, replay="uniform", updates_per_step=1, n_step=1, **SMALL)
+    compiled = _compiled_update(c)
+    analytic = sum(flops.update_flops(c, S, A).values())
+    xla = flops.xla_cost_flops(compiled)
+    assert 0.85 <= xla / analytic <= 1.15, (xla, analytic)
+    assert xla >= flops.matmul_flops(c, S, A)
+    hs = flops.hlo_stats(compiled.as_text())
+    assert hs["network_dot_flops"] == pytest.approx(flops.matmul_flops(c, S, A), rel=0.03)
+
+
+def test_xla_cost_analysis_counts_loop_bodies_once():
+    """The documented systematic difference: with U = 2 fused updates and an n = 3 imagination scan,
+    cost_analysis is ~ONE update with ONE imagined step (dividing it by U would be wrong), while the
+    trip-weighted HLO count sees all U updates and all n steps."""
+    n, u = 3, 2
+    c = _config("dmlac", n_step=n, updates_per_step=u, replay="uniform", **SMALL)
+    compiled = _compiled_update(c)
+    terms = flops.update_flops(c, S, A)
+    hs = flops.hlo_stats(compiled.as_text())
+    assert hs["network_dot_flops"] / u == pytest.approx(flops.matmul_flops(c, S, A), rel=0.03)
+    once = sum(terms.values()) - terms["target.imagine"] * (n - 1) / n
+    assert 0.85 <= flops.xla_cost_flops(compiled) / once <= 1.15, (flops.xla_cost_flops(compiled), once)
+
+
+def test_prioritized_replay_matmuls_are_not_counted_as_network_work():
+    """The sum tree's prefix sums are small matmuls too (replay.py); they land in ``other/*``."""
+    c = _config("dmlac", n_step=1, updates_per_step=2, replay="prioritized", **SMALL)
+    hs = flops.hlo_stats(_compiled_update(c).as_text())
+    assert hs["network_dot_flops"] / 2 == pytest.approx(flops.matmul_flops(c, S, A), rel=0.03)
+    assert hs["dot_flops"] >= hs["network_dot_flops"]
+
+
+# ------------------------------------------------------------------- throughput helpers
+
+
+def test_throughput_helpers():
+    assert _common.algo_fields("dmlac5") == {"algo": "dmlac", "n_step": 5, "lam": 0.5}
+    assert _common.algo_fields("ddpg") == {"algo": "ddpg"}
+    with pytest.raises(ValueError):
+        _common.algo_fields("sac")
+    c = _common.thesis_config("dmlac1", "reacher", num_seeds=2)
+    assert (c.batch_size, c.updates_per_step, c.replay_capacity, c.replay) == (256, 10, 100_000, "prioritized")
+    assert c.reacher_target is not None and c.num_seeds == 2
+    assert [throughput.default_steps(n) for n in (1, 5, 32)] == [50, 10, 3]
+    assert throughput.is_gym("Pendulum-v1") and not throughput.is_gym("pendulum")
+    text = throughput.table([{"algo": "ddpg", "env": "pendulum", "num_seeds": 1, "steps": 3, "error": "x"}])
+    assert "ERROR" in text
