@@ -6,7 +6,8 @@ Public API: :class:`Config` (with thesis presets), :func:`train`, :func:`evaluat
 """
 
 from dmlac_jax.config import PRESETS, Config
-from dmlac_jax.train import TrainingDiverged, TrainResult, evaluate, load_result, train
+from dmlac_jax.evaluation import evaluate, evaluate_policy
+from dmlac_jax.train import TrainingDiverged, TrainResult, load_result, train
 
-__all__ = ["Config", "PRESETS", "TrainResult", "TrainingDiverged", "evaluate", "load_result", "train"]
+__all__ = ["Config", "PRESETS", "TrainResult", "TrainingDiverged", "evaluate", "evaluate_policy", "load_result", "train"]
 __version__ = "0.1.0"

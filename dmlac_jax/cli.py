@@ -273,7 +273,8 @@ def cmd_evaluate(args) -> int:
     import numpy as np
 
     from dmlac_jax.results_io import CHECKPOINT_DIR, CONFIG_FILE
-    from dmlac_jax.train import evaluate, load_result
+    from dmlac_jax.evaluation import evaluate
+    from dmlac_jax.train import load_result
 
     config_path = os.path.join(args.run_dir, CONFIG_FILE)
     checkpoint_dir = os.path.join(args.run_dir, CHECKPOINT_DIR)

@@ -20,7 +20,6 @@ import time
 from functools import partial
 from typing import Any, NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -398,6 +397,7 @@ def record_evaluation(config: Config, log: dict[str, np.ndarray], n_valid: int, 
     column = np.full(log["reward"].shape, np.nan)
     if t_done % config.eval_every == 0:
         from dmlac_jax.config import eval_env_id
+        from dmlac_jax.evaluation import evaluate_policy
 
         column[:, n_valid - 1] = evaluate_policy(config, agent_states(), obs_dim, action_low,
                                                  eval_env_id(config), config.eval_episodes,
@@ -474,7 +474,6 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
     chunk = min(config.chunk_size, config.total_steps)
     if config.eval_every:  # chunks end where evaluations are due
         chunk = math.gcd(chunk, config.eval_every)
-    n_chunks = -(-config.total_steps // chunk)
     logs = _Logs(config.num_seeds)
     t_done = 0
     if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
@@ -550,57 +549,3 @@ def load_result(checkpoint_dir: str) -> TrainResult:
         raise ValueError(f"checkpoint in {checkpoint_dir!r} holds no steps")
     return assemble_result(config.replace(total_steps=config.total_steps), parts, logs, learner, 0.0, 0.0,
                            spec.action_low, spec.action_high, steps_run=0)
-
-
-# ------------------------------------------------------------------------------- evaluation
-
-
-def evaluate(result: TrainResult, env_id: str, episodes: int = 10, *, seed: int = 10_000) -> np.ndarray:
-    """Per-seed mean return ``[num_seeds]`` of the deterministic (greedy, clipped) policy over
-    ``episodes`` episodes of the Gymnasium environment ``env_id`` with its standard time limit.
-
-    The run's observation scaling and fixed Reacher target are applied as in training.
-    """
-    return evaluate_policy(result.config, result.agent, result.obs_dim, result.action_low, env_id,
-                           episodes, seed=seed)
-
-
-def evaluate_policy(config: Config, agent_states: Any, obs_dim: int, action_low: np.ndarray,
-                    env_id: str, episodes: int = 10, *, seed: int = 10_000) -> np.ndarray:
-    """:func:`evaluate` for seed-batched agent states (leaves ``[num_seeds, ...]``): every seed's
-    Gymnasium env (seeded ``seed + i``) steps in lockstep, one vmapped policy call per step."""
-    if not (isinstance(episodes, int) and episodes >= 1):
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    num_seeds = jax.tree.leaves(agent_states)[0].shape[0]
-    target = config.reacher_target if "Reacher" in env_id else None
-    envs = [GymnasiumEnv(env_id, seed=seed + i, time_limit="standard", obs_scale=config.obs_scale,
-                         reacher_target=target) for i in range(num_seeds)]
-    try:
-        spec = envs[0].spec
-        if spec.obs_dim != obs_dim:
-            raise ValueError(f"{env_id!r} has observations of size {spec.obs_dim}, but the policy was "
-                             f"trained on size {obs_dim} (env {config.env!r})")
-        if spec.action_dim != np.asarray(action_low).shape[0]:
-            raise ValueError(f"{env_id!r} has actions of size {spec.action_dim}, the policy "
-                             f"{np.asarray(action_low).shape[0]}")
-        agent = make_agent(config, obs_dim, spec.action_low, spec.action_high)
-        act = jax.jit(jax.vmap(lambda s, o: jnp.clip(agent.act(s, o), spec.action_low, spec.action_high)))
-        returns = [[] for _ in range(num_seeds)]
-        running = np.zeros(num_seeds)
-        obs = np.stack([env.reset() for env in envs])
-        while min(len(r) for r in returns) < episodes:
-            actions = np.asarray(act(agent_states, obs))
-            for i, env in enumerate(envs):
-                if len(returns[i]) >= episodes:
-                    continue
-                ts = env.step(actions[i])
-                running[i] += float(ts.reward)
-                obs[i] = ts.obs
-                if ts.terminated or ts.truncated:
-                    returns[i].append(running[i])
-                    running[i] = 0.0
-                    obs[i] = env.reset()
-        return np.array([np.mean(r) for r in returns])
-    finally:
-        for env in envs:
-            env.close()

@@ -202,7 +202,7 @@ def test_periodic_evaluation_in_the_gymnasium_counterpart():
     returns = r.evaluations["returns"]
     assert returns.shape == (1, 2) and np.all(returns < 0) and np.all(returns > -16.3 * 200)
     # The evaluation at the end equals evaluate() of the final agent with the same seeding.
-    from dmlac_jax.train import evaluate_policy
+    from dmlac_jax.evaluation import evaluate_policy
 
     again = evaluate_policy(r.config, r.agent, r.obs_dim, r.action_low, "Pendulum-v1", 1, seed=10_000 + 80)
     np.testing.assert_allclose(returns[:, 1], again, rtol=1e-5)
