@@ -5,7 +5,6 @@ directory, read back by ``report.py``."""
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import os
 import sys
@@ -17,17 +16,13 @@ THESIS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def _load(name: str):
-    full = f"_dmlac_thesis_{name}"  # the name run.py / report.py import their siblings under
-    if full not in sys.modules:
-        spec = importlib.util.spec_from_file_location(full, os.path.join(THESIS, f"{name}.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[full] = module
-        spec.loader.exec_module(module)
-    return sys.modules[full]
+sys.path.insert(0, THESIS)  # the scripts import their siblings (spec, stats) from there
+import report  # noqa: E402
+import run as thesis_run  # noqa: E402
+import spec  # noqa: E402
+import stats  # noqa: E402
 
 
-stats = _load("stats")
 
 
 # ------------------------------------------------------------------------------- statistics
@@ -98,7 +93,7 @@ STEPS, SEEDS = 60, 2
 
 @pytest.fixture(scope="module")
 def pendulum_out(tmp_path_factory):
-    run = _load("run")
+    run = thesis_run
     root = str(tmp_path_factory.mktemp("thesis"))
     argv = ["pendulum", "--quick", "--seeds", str(SEEDS), "--steps", str(STEPS), "--out-root", root, "--no-progress"]
     assert run.main(argv) == 0
@@ -152,7 +147,6 @@ def test_rerun_skips_finished_variants_and_a_different_config_is_refused(pendulu
 
 def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):
     _, root, _ = pendulum_out
-    report = _load("report")
     out = str(tmp_path / "RESULTS.md")
     assert report.main(["--results-root", root, "--out", out]) == 0
     text = open(out).read()
@@ -170,8 +164,7 @@ def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):
 
 
 def test_transfer_and_gym_protocol_configs():
-    run = _load("run")
-    spec = _load("spec")
+    run = thesis_run
     from dmlac_jax.config import REACHER_TARGET_BOTTOM_RIGHT, REACHER_TARGET_UPPER_LEFT
 
     exp = spec.EXPERIMENTS["reacher-transfer"]
@@ -194,7 +187,7 @@ def test_transfer_and_gym_protocol_configs():
 
 
 def test_config_comparison_fills_in_fields_added_since():
-    run = _load("run")
+    run = thesis_run
     from dmlac_jax import Config
 
     c = Config.preset("pendulum", num_seeds=5)

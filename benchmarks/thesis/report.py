@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib.util
 import json
 import os
 import sys
@@ -24,17 +23,9 @@ from typing import Any
 _HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def _sibling(name: str):
-    full = f"_dmlac_thesis_{name}"
-    if full not in sys.modules:
-        spec_ = importlib.util.spec_from_file_location(full, os.path.join(_HERE, f"{name}.py"))
-        module = importlib.util.module_from_spec(spec_)
-        sys.modules[full] = module
-        spec_.loader.exec_module(module)
-    return sys.modules[full]
-
-
-spec = _sibling("spec")
+# benchmarks/thesis is not a package: its scripts import their siblings from their own folder.
+sys.path.insert(0, _HERE)
+import spec  # noqa: E402
 
 REPO_ROOT = os.path.dirname(os.path.dirname(_HERE))
 DEFAULT_RESULTS_ROOT = os.path.join(REPO_ROOT, "docs", "results")

@@ -43,7 +43,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import importlib.util
 import json
 import os
 import shlex
@@ -57,19 +56,10 @@ import numpy as np
 _HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def _sibling(name: str):
-    """Import ``benchmarks/thesis/<name>.py`` under a private module name (no package needed)."""
-    full = f"_dmlac_thesis_{name}"
-    if full not in sys.modules:
-        spec_ = importlib.util.spec_from_file_location(full, os.path.join(_HERE, f"{name}.py"))
-        module = importlib.util.module_from_spec(spec_)
-        sys.modules[full] = module
-        spec_.loader.exec_module(module)
-    return sys.modules[full]
-
-
-spec = _sibling("spec")
-stats = _sibling("stats")
+# benchmarks/thesis is not a package: its scripts import their siblings from their own folder.
+sys.path.insert(0, _HERE)
+import spec  # noqa: E402
+import stats  # noqa: E402
 
 REPO_ROOT = os.path.dirname(os.path.dirname(_HERE))
 DEFAULT_OUT_ROOT = os.path.join(REPO_ROOT, "docs", "results")
