@@ -10,10 +10,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 from typing import Any
+
+import numpy as np
 
 ALGOS = ("dmlac", "ddpg")
 REPLAYS = ("prioritized", "uniform")
+NEW_PRIORITIES = ("max", "error")
 TIME_LIMITS = ("none", "standard")
 
 
@@ -47,6 +51,7 @@ class Config:
     per_alpha: float = 0.6
     per_beta: float = 0.4
     per_eps: float = 1e-6
+    new_priority: str = "max"  # a new transition's priority: "max" (section 3.3) or "error" (its own)
     absorbing_transitions: int = 10  # K absorbing transitions stored per terminal state (DMLAC)
 
     # Exploration.
@@ -86,6 +91,10 @@ class Config:
     progress: bool = True
 
     def __post_init__(self):
+        for f in dataclasses.fields(self):  # numpy scalars (common in sweeps) become Python ones
+            value = getattr(self, f.name)
+            if isinstance(value, np.generic):
+                object.__setattr__(self, f.name, value.item())
         # Tuples survive JSON round trips and CLI parsing as lists; normalise them.
         for name in ("policy_hidden", "value_hidden", "sa_hidden", "obs_scale", "reacher_target"):
             value = getattr(self, name)
@@ -156,10 +165,10 @@ def validate(c: Config) -> None:
     from dmlac_jax.networks import ACTIVATIONS, BOUNDINGS
 
     def is_int(x):
-        return isinstance(x, int) and not isinstance(x, bool)
+        return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
 
     def is_num(x):
-        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+        return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_)) and math.isfinite(x)
 
     _require(isinstance(c.env, str) and c.env != "", "env", c.env, "must be a non-empty string")
     _require(c.algo in ALGOS, "algo", c.algo, f"must be one of {ALGOS}")
@@ -190,6 +199,7 @@ def validate(c: Config) -> None:
         _require(is_num(v) and v > 0, name, v, "must be a positive number")
     _require(is_num(c.ou_theta) and c.ou_theta >= 0, "ou_theta", c.ou_theta, "must be >= 0")
     _require(c.replay in REPLAYS, "replay", c.replay, f"must be one of {REPLAYS}")
+    _require(c.new_priority in NEW_PRIORITIES, "new_priority", c.new_priority, f"must be one of {NEW_PRIORITIES}")
     _require(is_num(c.per_alpha) and c.per_alpha >= 0, "per_alpha", c.per_alpha, "must be >= 0")
     _require(is_num(c.per_beta) and 0 <= c.per_beta <= 1, "per_beta", c.per_beta, "must be in [0, 1]")
     _require(is_num(c.per_eps) and c.per_eps >= 0, "per_eps", c.per_eps, "must be >= 0")
@@ -220,8 +230,11 @@ def validate(c: Config) -> None:
 
 
 # Facts from the thesis and its notebooks (../shared/reference/original-implementation-notes.md).
-# Prioritized replay follows the original code: alpha = 1 and no importance weights (beta = 0).
-_COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, replay_capacity=100_000,
+# Prioritized replay follows the original code: alpha = 1, no importance weights (beta = 0), and a
+# new transition enters at its own error (absorbing ones at 1) rather than at the running maximum,
+# which with alpha = 1 and squared model errors would crowd every minibatch with the newest sample.
+_COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, new_priority="error",
+               replay_capacity=100_000,
                learning_starts=256, updates_per_step=10, tau=0.01, time_limit="none")
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -15,7 +15,7 @@ from dmlac_jax.config import Config
 from dmlac_jax.replay import Transition
 from dmlac_jax.train import (
     TrainingDiverged, TrainResult, _diverged_message, _Logs, _progress, _seed_keys,
-    _validate_env_spec, act_step, assemble_result, build_gym_env, check_finite, init_learner,
+    _validate_env_spec, act_step, assemble_result, build_gym_env, check_eval_env, check_finite, init_learner,
     learn_step, make_components, record_evaluation)
 
 
@@ -31,6 +31,7 @@ def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir:
     envs = [build_gym_env(config, seed=config.seed + i) for i in range(config.num_seeds)]
     spec = envs[0].spec
     _validate_env_spec(config, spec.obs_dim, spec.action_low, spec.action_high, init)
+    check_eval_env(config, spec.obs_dim, spec.action_dim)
     parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
 
     # The same key derivation as the pure-JAX loop: (learner key, environment key) per seed.
@@ -44,8 +45,12 @@ def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir:
     if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
         learners, t_done, saved_logs = ckpt.load(checkpoint_dir, config, learners)
         logs.chunks = [saved_logs] if saved_logs else []
+        # The environments restart an episode, so the exploration noise restarts too.
+        learners = learners.replace(explore=jax.vmap(parts.exploration.reset, in_axes=(0, None))(
+            learners.explore, jnp.bool_(True)))
 
-    act = jax.jit(jax.vmap(partial(act_step, parts), in_axes=(0, 0, None)))
+    # Donated: act_step returns the whole learner, which must not be copied at every step.
+    act = jax.jit(jax.vmap(partial(act_step, parts), in_axes=(0, 0, None)), donate_argnums=(0,))
     learn = jax.jit(jax.vmap(partial(learn_step, parts), in_axes=(0, 0, 0, None)), donate_argnums=(0,))
 
     obs = np.stack([env.reset() for env in envs])

@@ -26,7 +26,7 @@ import numpy as np
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from dmlac_jax.agents import DMLAC, make_agent
+from dmlac_jax.agents import make_agent
 from dmlac_jax.config import Config
 from dmlac_jax.envs import GymnasiumEnv, JaxEnv, is_gymnasium_id, make_env
 from dmlac_jax.exploration import Exploration, ExplorationState
@@ -157,15 +157,16 @@ def act_step(parts: Components, learner: Learner, obs: jax.Array,
     return action, learner.replace(explore=explore, key=key)
 
 
-def store_transition(parts: Components, replay: ReplayState, transition: Transition,
+def store_transition(parts: Components, agent_state: Any, replay: ReplayState, transition: Transition,
                      key: jax.Array) -> ReplayState:
-    """Add the transition; after a terminal state DMLAC also stores K absorbing transitions
-    ``(s_T, random a, s_T, r=0)`` (sections 2.2, 4.3) in its model and reward streams."""
+    """Add the transition (at the priorities of ``config.new_priority``); after a terminal state
+    DMLAC also stores K absorbing transitions ``(s_T, random a, s_T, r=0)`` (sections 2.2, 4.3) in
+    its model and reward streams."""
     agent, config = parts.agent, parts.config
     buffer = agent.replay_buffer
-    replay = buffer.add(replay, transition)
+    replay = buffer.add(replay, transition, agent.new_priorities(agent_state, replay, transition))
     k = config.absorbing_transitions
-    if not isinstance(agent, DMLAC) or k == 0:
+    if not agent.stores_absorbing or k == 0:
         return replay
     low = jnp.asarray(agent.action_low, jnp.float32)
     high = jnp.asarray(agent.action_high, jnp.float32)
@@ -193,7 +194,7 @@ def learn_step(parts: Components, learner: Learner, transition: Transition, done
     """
     agent = parts.agent
     key, k_store, k_update = jax.random.split(learner.key, 3)
-    replay = store_transition(parts, learner.replay, transition, k_store)
+    replay = store_transition(parts, learner.agent, learner.replay, transition, k_store)
     metric_shapes = jax.eval_shape(agent.update, learner.agent, replay, k_update)[2]
 
     def run_updates(operands):
@@ -438,7 +439,29 @@ def assemble_result(config: Config, parts: Components, logs: dict[str, np.ndarra
 
 
 def _seed_keys(config: Config) -> jax.Array:
-    return jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.num_seeds)])
+    """``[num_seeds]`` keys: ``PRNGKey(seed + i)``, folded with ``step_offset`` when a run continues
+    a schedule (a transfer phase), so a second phase never replays the first one's random numbers."""
+    keys = [jax.random.PRNGKey(config.seed + i) for i in range(config.num_seeds)]
+    if config.step_offset:
+        keys = [jax.random.fold_in(k, config.step_offset) for k in keys]
+    return jnp.stack(keys)
+
+
+def check_eval_env(config: Config, obs_dim: int, action_dim: int) -> None:
+    """With ``eval_every``, build the evaluation env once before compiling and check its spaces,
+    so a bad ``eval_env`` fails now rather than at the first evaluation."""
+    if not config.eval_every:
+        return
+    from dmlac_jax.config import eval_env_id
+
+    env_id = eval_env_id(config)
+    probe = GymnasiumEnv(env_id, seed=0, time_limit="standard", obs_scale=config.obs_scale,
+                         reacher_target=config.reacher_target if "Reacher" in env_id else None)
+    spec = probe.spec
+    probe.close()
+    if spec.obs_dim != obs_dim or spec.action_dim != action_dim:
+        raise ValueError(f"Config.eval_env={env_id!r} has observations/actions of size "
+                         f"{spec.obs_dim}/{spec.action_dim}, but env {config.env!r} has {obs_dim}/{action_dim}")
 
 
 def make_components(config: Config, obs_dim: int, low, high) -> Components:
@@ -461,6 +484,7 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
     env = build_env(config)
     spec = env.spec
     _validate_env_spec(config, spec.obs_dim, spec.action_low, spec.action_high, init)
+    check_eval_env(config, spec.obs_dim, spec.action_dim)
     parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
 
     seed_keys = _seed_keys(config)
@@ -480,6 +504,11 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
         states, t_done, saved_logs = ckpt.load(checkpoint_dir, config, states)
         states = jax.device_put(states, sharding) if sharding is not None else states
         logs.chunks = [saved_logs] if saved_logs else []
+        if config.eval_every and t_done % math.gcd(min(config.chunk_size, config.total_steps),
+                                                   config.eval_every):
+            raise ValueError(f"cannot resume at step {t_done} with chunk_size={config.chunk_size} and "
+                             f"eval_every={config.eval_every}: chunks would miss the evaluation steps; "
+                             "resume with the chunk_size the run started with")
 
     t_resumed = t_done
     t_compile = time.perf_counter()
@@ -547,5 +576,5 @@ def load_result(checkpoint_dir: str) -> TrainResult:
     learner = state if isinstance(state, Learner) else state.learner
     if step == 0 or not logs:
         raise ValueError(f"checkpoint in {checkpoint_dir!r} holds no steps")
-    return assemble_result(config.replace(total_steps=config.total_steps), parts, logs, learner, 0.0, 0.0,
+    return assemble_result(config, parts, logs, learner, 0.0, 0.0,
                            spec.action_low, spec.action_high, steps_run=0)

@@ -103,9 +103,10 @@ def test_absorbing_transitions_are_stored_after_a_terminal_state():
     s, s_T = jnp.array([0.1, 0.2]), jnp.array([0.5, 0.0])
     not_done = Transition(s, jnp.array([0.3]), jnp.array(-1.0), s_T, jnp.array(False))
     done = not_done._replace(terminated=jnp.array(True), reward=jnp.array(100.0))
-    replay = store_transition(parts, replay, not_done, jax.random.PRNGKey(0))
+    agent_state = parts.agent.init(jax.random.PRNGKey(2))
+    replay = store_transition(parts, agent_state, replay, not_done, jax.random.PRNGKey(0))
     assert int(replay.size) == 1
-    replay = store_transition(parts, replay, done, jax.random.PRNGKey(1))
+    replay = store_transition(parts, agent_state, replay, done, jax.random.PRNGKey(1))
     assert int(replay.size) == 1 + 1 + 4
     absorbing = jax.tree.map(lambda x: np.asarray(x[2:6]), replay.data)
     np.testing.assert_array_equal(absorbing.obs, np.tile(s_T, (4, 1)))
@@ -208,3 +209,67 @@ def test_periodic_evaluation_in_the_gymnasium_counterpart():
     np.testing.assert_allclose(returns[:, 1], again, rtol=1e-5)
     with pytest.raises(ValueError, match="eval_env"):
         Config(env="reacher", eval_every=100)
+
+
+@pytest.mark.parametrize("env, algo", [
+    ("pendulum-episodic", "ddpg"), ("mountaincar", "ddpg"), ("reacher", "dmlac"), ("reacher", "ddpg"),
+    ("MountainCarContinuous-v0", "ddpg"),
+])
+def test_short_run_for_every_env_and_algorithm(env, algo):
+    """The combinations the tests above do not already train (pendulum x both, episodic/mountaincar
+    DMLAC and Pendulum-v1 DMLAC are covered there)."""
+    preset = {"pendulum-episodic": "pendulum-episodic", "mountaincar": "mountaincar", "reacher": "reacher"}
+    config = (tiny(preset[env], algo=algo, total_steps=30, chunk_size=30) if env in preset else
+              Config(env=env, algo=algo, **{**TINY, "total_steps": 30, "chunk_size": 30, "obs_scale": (1.0, 10.0)}))
+    r = train(config)
+    assert r.rewards.shape == (1, 30) and np.isfinite(r.rewards).all()
+    first_metric = sorted(r.metrics)[0]
+    assert np.isfinite(r.metrics[first_metric][:, 20:]).all() and np.isnan(r.metrics[first_metric][:, :20]).all()
+    if env == "reacher":  # Brax reacher reward: -distance - control cost, both bounded here
+        assert np.all(r.rewards <= 0) and np.all(r.rewards > -3.0)
+
+
+@pytest.mark.parametrize("algo", ["dmlac", "ddpg"])
+def test_new_transitions_enter_at_their_own_error(algo):
+    """new_priority="error" (the presets, as the original code): a stored transition's priority in
+    every stream is |its own error| + eps; absorbing transitions enter the model streams at 1."""
+    config = Config(**{**TINY, "algo": algo, "new_priority": "error", "absorbing_transitions": 2, "per_alpha": 1.0})
+    parts = make_components(config, 2, np.array([-1.0]), np.array([1.0]))
+    agent, buf = parts.agent, parts.agent.replay_buffer
+    agent_state = agent.init(jax.random.PRNGKey(3))
+    replay = buf.init(Transition(jnp.zeros(2), jnp.zeros(1), jnp.zeros(()), jnp.zeros(2), jnp.zeros((), bool)))
+    tr = Transition(jnp.array([0.3, -0.2]), jnp.array([0.5]), jnp.array(-1.5), jnp.array([0.4, -0.1]), jnp.array(True))
+    replay = store_transition(parts, agent_state, replay, tr, jax.random.PRNGKey(4))
+    errors = np.abs(np.asarray(agent.transition_errors(agent_state, tr))) + config.per_eps
+    leaves = np.stack([np.asarray(levels[-1]) for levels in replay.tree])  # alpha = 1: mass = p
+    np.testing.assert_allclose(leaves[:, 0], errors, rtol=1e-6)
+    if algo == "dmlac":
+        assert int(replay.size) == 3
+        np.testing.assert_allclose(leaves[:, 1:3].T, [[1.0, 1.0, 0.0]] * 2)
+        # The errors are the losses' per-sample errors of that transition.
+        from dmlac_jax import losses
+
+        b = jax.tree.map(lambda x: x[None], tr)
+        _, sq = losses.transition_model_loss(agent_state.transition.params, b.obs, b.action, b.next_obs,
+                                             transition_apply=agent.networks["transition"].apply)
+        np.testing.assert_allclose(errors[0], float(sq[0]) + config.per_eps, rtol=1e-6)
+    else:
+        assert int(replay.size) == 1  # DDPG masks terminal states and stores no absorbing transitions
+
+
+def test_numpy_scalars_are_accepted_and_serialisable():
+    c = Config(total_steps=np.int64(500), discount=np.float32(0.5), num_seeds=np.int32(2))
+    assert c.total_steps == 500 and type(c.total_steps) is int and type(c.discount) is float
+    assert Config.from_dict(__import__("json").loads(c.to_json())) == c
+
+
+def test_transfer_phase_does_not_replay_the_first_phases_random_numbers():
+    from dmlac_jax.train import _seed_keys
+
+    first, second = tiny(), tiny(step_offset=5000)
+    assert not np.array_equal(np.asarray(_seed_keys(first)), np.asarray(_seed_keys(second)))
+
+
+def test_bad_eval_env_fails_before_training():
+    with pytest.raises(ValueError, match="eval_env"):
+        train(tiny(eval_every=40, eval_env="MountainCarContinuous-v0"))

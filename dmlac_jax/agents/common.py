@@ -71,9 +71,11 @@ def scan_updates(update_once: Callable, agent_state: Any, replay_state: ReplaySt
 class AgentBase:
     """What DDPG and DMLAC share. Subclasses are frozen dataclasses with fields ``obs_dim``,
     ``action_low``, ``action_high`` (tuples) and ``config``, and define ``init``, ``update_once``,
-    ``num_streams`` and ``absorbing_priorities``."""
+    ``transition_errors`` (per-stream errors of one transition), ``num_streams`` and
+    ``stores_absorbing`` (with ``absorbing_priorities`` when true)."""
 
     num_streams: int  # priority streams the agent's replay buffer needs when prioritized
+    stores_absorbing: bool
 
     @property
     def networks(self) -> dict[str, nn.Module]:
@@ -107,6 +109,14 @@ class AgentBase:
                key: chex.PRNGKey) -> tuple[Any, ReplayState, dict[str, jax.Array]]:
         """``updates_per_step`` fused updates (Algorithm 1's inner loop) in one ``lax.scan``."""
         return scan_updates(self.update_once, state, replay_state, key, self.config.updates_per_step)
+
+    def new_priorities(self, state: Any, replay_state: ReplayState, transition: Any) -> jax.Array | None:
+        """Raw priorities ``[num_streams]`` of a transition about to be stored: ``None`` (each
+        stream's running maximum, section 3.3) with ``new_priority="max"``, or ``|error| + eps``
+        of the transition itself with ``"error"`` (the original code)."""
+        if not self.prioritized or self.config.new_priority == "max":
+            return None
+        return jnp.abs(self.transition_errors(state, transition)) + self.config.per_eps
 
     def _draw(self, replay_state: ReplayState, key: chex.PRNGKey, stream: int) -> Sample:
         return draw(self.replay_buffer, replay_state, key, self.config.batch_size,

@@ -14,7 +14,7 @@ from flax import struct
 from dmlac_jax import losses
 from dmlac_jax.agents.common import AgentBase, NetState, gradient_step, init_net, soft_update
 from dmlac_jax.config import Config
-from dmlac_jax.replay import ReplayState
+from dmlac_jax.replay import ReplayState, Transition
 
 CRITIC_STREAM = 0
 
@@ -52,8 +52,18 @@ class DDPG(AgentBase):
         return DDPGState(policy=init_net(nets["policy"], k_pi, opts["policy"], s, target=True),
                          q=init_net(nets["q"], k_q, opts["q"], s, a, target=True))
 
-    def absorbing_priorities(self, replay_state: ReplayState) -> jax.Array:
-        return replay_state.max_priority
+    stores_absorbing = False  # its critic target masks terminal states instead
+
+    def transition_errors(self, state: DDPGState, transition: Transition) -> jax.Array:
+        """``[1]``: the TD error ``y - Q(s, a)`` of one unbatched transition (eq. 3.14)."""
+        nets = self.networks
+        b = jax.tree.map(lambda x: jnp.asarray(x)[None], transition)
+        targets = losses.ddpg_critic_targets(
+            state.policy.target_params, state.q.target_params, b.reward, b.next_obs, b.terminated,
+            self.config.discount, policy_apply=nets["policy"].apply, q_apply=nets["q"].apply)
+        _, td_error = losses.ddpg_critic_loss(state.q.params, b.obs, b.action, targets,
+                                              q_apply=nets["q"].apply)
+        return td_error
 
     def update_once(self, state: DDPGState, replay_state: ReplayState,
                     key: chex.PRNGKey) -> tuple[DDPGState, ReplayState, dict[str, jax.Array]]:

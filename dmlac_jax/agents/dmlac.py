@@ -14,7 +14,7 @@ from flax import struct
 from dmlac_jax import losses
 from dmlac_jax.agents.common import AgentBase, NetState, gradient_step, init_net, soft_update
 from dmlac_jax.config import Config
-from dmlac_jax.replay import ReplayState
+from dmlac_jax.replay import ReplayState, Transition
 
 MODEL_STREAM, REWARD_STREAM, VALUE_STREAM = 0, 1, 2
 
@@ -64,10 +64,31 @@ class DMLAC(AgentBase):
             reward=init_net(nets["reward"], k_r, opts["reward"], s, a, target=False),
         )
 
+    stores_absorbing = True  # K absorbing transitions after a terminal state (sections 2.2, 4.3)
+
     def absorbing_priorities(self, replay_state: ReplayState) -> jax.Array:
-        """Stream priorities ``[num_streams]`` of absorbing transitions: the model and reward
-        streams' maximum, and 0 in the value stream (they train only the models)."""
-        return replay_state.max_priority * jnp.array([1.0, 1.0, 0.0])
+        """Stream priorities ``[num_streams]`` of absorbing transitions: 0 in the value stream (they
+        train only the models); in the model and reward streams each stream's maximum
+        (``new_priority="max"``) or 1 (``"error"``, the original code)."""
+        models = replay_state.max_priority[:2] if self.config.new_priority == "max" else jnp.ones((2,))
+        return jnp.concatenate([models, jnp.zeros((1,))])
+
+    def transition_errors(self, state: DMLACState, transition: Transition) -> jax.Array:
+        """``[num_streams]`` errors of one unbatched transition under the current networks, in the
+        streams' own measures: ``||M_T(s,a) - s'||^2``, ``(M_r(s,a) - r)^2``, ``R~^lam - V(s)``."""
+        c, nets = self.config, self.networks
+        apply = {name: net.apply for name, net in nets.items()}
+        b = jax.tree.map(lambda x: jnp.asarray(x)[None], transition)
+        _, model_err = losses.transition_model_loss(state.transition.params, b.obs, b.action, b.next_obs,
+                                                    transition_apply=apply["transition"])
+        _, reward_err = losses.reward_model_loss(state.reward.params, b.obs, b.action, b.reward,
+                                                 reward_apply=apply["reward"])
+        targets = losses.dmlac_value_targets(
+            state.policy.target_params, state.transition.params, state.reward.params,
+            state.value.target_params, b.obs, c.discount, c.lam, c.n_step, policy_apply=apply["policy"],
+            transition_apply=apply["transition"], reward_apply=apply["reward"], value_apply=apply["value"])
+        _, td_error = losses.value_loss(state.value.params, b.obs, targets, value_apply=apply["value"])
+        return jnp.stack([model_err[0], reward_err[0], td_error[0]])
 
     def update_once(self, state: DMLACState, replay_state: ReplayState,
                     key: chex.PRNGKey) -> tuple[DMLACState, ReplayState, dict[str, jax.Array]]:
