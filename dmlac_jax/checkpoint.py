@@ -61,14 +61,26 @@ def read_config(directory: str) -> Config:
     return Config.from_dict(json.loads(_read(directory)["config"]))
 
 
+def read_header(directory: str) -> tuple[Config, int]:
+    """``(config, environment steps done)`` of the checkpoint in ``directory``."""
+    payload = _read(directory)
+    return Config.from_dict(json.loads(payload["config"])), int(payload["step"])
+
+
+def config_differences(saved: Config, config: Config) -> list[str]:
+    """Fields in which ``config`` differs from the checkpoint's ``saved`` one and that a resume
+    may not change (everything but progress display, chunking and device count)."""
+    mine, theirs = config.to_dict(), saved.to_dict()
+    return sorted(k for k in mine if mine[k] != theirs[k] and k not in _RESUMABLE_DIFFERENCES)
+
+
 def load(directory: str, config: Config, template: Any) -> tuple[Any, int, dict[str, np.ndarray]]:
     """Read a checkpoint into the structure of ``template``; ``config`` must match the saved one."""
     payload = _read(directory)
-    saved = Config.from_dict(json.loads(payload["config"]))
-    diff = {k for k, v in saved.to_dict().items() if config.to_dict()[k] != v} - _RESUMABLE_DIFFERENCES
+    diff = config_differences(Config.from_dict(json.loads(payload["config"])), config)
     if diff:
         raise ValueError(f"checkpoint in {directory!r} was written by a different config; differing "
-                         f"fields: {sorted(diff)}. Use another directory or resume=False.")
+                         f"fields: {diff}. Use another directory or resume=False.")
     state = serialization.from_state_dict(template, payload["state"])
     state = jax.tree.map(lambda t, x: np.asarray(x, dtype=np.asarray(t).dtype), template, state)
     return state, int(payload["step"]), dict(payload.get("logs") or {})

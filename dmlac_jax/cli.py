@@ -166,30 +166,15 @@ def _config_from_args(args) -> Config:
     return build_config(args.preset, overrides)
 
 
-def _read_checkpoint(checkpoint_dir: str) -> tuple[int, dict[str, Any] | None]:
-    """(environment steps, config dict) of the checkpoint under ``checkpoint_dir``; (0, None) if none."""
-    from flax import serialization
-
-    from dmlac_jax import checkpoint as ckpt
-
-    if not ckpt.exists(checkpoint_dir):
-        return 0, None
-    with open(ckpt.path(checkpoint_dir), "rb") as f:
-        payload = serialization.msgpack_restore(f.read())
-    return int(payload["step"]), json.loads(payload["config"])
-
-
 def _resume_step(checkpoint_dir: str, config: Config) -> int:
     """Steps already done in ``checkpoint_dir``; a ``ValueError`` right away (before train() builds
     and compiles anything) if the checkpoint was written by a different config."""
     from dmlac_jax import checkpoint as ckpt
 
-    step, saved = _read_checkpoint(checkpoint_dir)
-    if saved is None:
+    if not ckpt.exists(checkpoint_dir):
         return 0
-    allowed = getattr(ckpt, "_RESUMABLE_DIFFERENCES", {"progress", "chunk_size"})
-    mine = json.loads(config.to_json())
-    diff = sorted(k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k) and k not in allowed)
+    saved, step = ckpt.read_header(checkpoint_dir)
+    diff = ckpt.config_differences(saved, config)
     if diff:
         raise ValueError(f"checkpoint in {checkpoint_dir!r} was written by a different config; differing "
                          f"fields: {diff}. Pass --no-resume to start afresh (overwriting it), or another --out.")

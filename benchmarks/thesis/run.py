@@ -71,9 +71,6 @@ EVALS_FILE = "evals.json"
 # --quick: a smoke test of the whole pipeline in seconds. Learning starts early enough to update.
 QUICK = dict(policy_hidden=(16, 16), value_hidden=(16, 16), embed_dim=16, sa_hidden=(16,), batch_size=16,
              updates_per_step=1, replay_capacity=5_000)
-# Config fields that may differ between the invocation that started a run and one that resumes it
-# (with the library's own list, dmlac_jax.checkpoint._RESUMABLE_DIFFERENCES).
-RESUMABLE = {"progress", "chunk_size", "num_devices"}
 
 
 class RunnerError(RuntimeError):
@@ -205,23 +202,13 @@ def gym_config(exp, variant, opts: Options):
 # ------------------------------------------------------------------------------ one variant
 
 
-def _resumable_fields() -> set[str]:
+def _config_diff(saved: dict[str, Any], config) -> list[str]:
+    """Fields a resume may not change in which ``config`` differs from the ``saved`` config dict
+    (fields added to Config since it was written take their defaults, as when the library resumes)."""
+    from dmlac_jax import Config
     from dmlac_jax import checkpoint as ckpt
 
-    return RESUMABLE | set(getattr(ckpt, "_RESUMABLE_DIFFERENCES", ()))
-
-
-def _normalised(saved: dict[str, Any]) -> dict[str, Any]:
-    """A saved config dict with the defaults of fields added to Config since it was written (as
-    ``Config.from_dict`` fills them in when the library resumes), in JSON form."""
-    from dmlac_jax import Config
-
-    return {**json.loads(Config().to_json()), **json.loads(json.dumps(saved))}
-
-
-def _config_diff(saved: dict[str, Any], config) -> list[str]:
-    saved, mine, allowed = _normalised(saved), json.loads(config.to_json()), _resumable_fields()
-    return sorted(k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k) and k not in allowed)
+    return ckpt.config_differences(Config.from_dict(saved), config)
 
 
 def variant_status(run_dir: str) -> str | None:
@@ -438,9 +425,8 @@ def _reacher_baseline(opts: Options, variant, scratch_cfg) -> str | None:
     meta = _read_json(os.path.join(run_dir, RUNNER_FILE))
     if not meta or meta.get("status") != "complete":
         return None
-    saved, mine = _normalised(meta["config"]), json.loads(scratch_cfg.to_json())
-    diff = {k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k)} - _SCRATCH_IGNORED - _resumable_fields()
-    if diff or saved["total_steps"] < scratch_cfg.total_steps:
+    diff = set(_config_diff(meta["config"], scratch_cfg)) - _SCRATCH_IGNORED
+    if diff or meta["config"]["total_steps"] < scratch_cfg.total_steps:
         return None
     return run_dir
 
