@@ -14,9 +14,8 @@ import numpy as np
 from dmlac_jax.config import Config
 from dmlac_jax.replay import Transition
 from dmlac_jax.train import (
-    TrainingDiverged, TrainResult, _diverged_message, _Logs, _progress, _seed_keys,
-    _validate_env_spec, act_step, assemble_result, build_gym_env, check_eval_env, check_finite, init_learner,
-    learn_step, make_components, record_evaluation)
+    TrainResult, _Logs, _progress, _seed_keys, _validate_env_spec, act_step, assemble_result, build_gym_env,
+    check_eval_env, finish_chunk, init_learner, learn_step, make_components)
 
 
 def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
@@ -98,16 +97,8 @@ def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir:
             if (t + 1 - chunk_start) == config.chunk_size or last or due:
                 chunk = {k: np.stack([np.asarray(p[k]) for p in pending], axis=1) for k in pending[0]}
                 run_seconds += time.perf_counter() - t_start
-                if not (all(np.isfinite(v).all() for k, v in chunk.items() if k.startswith("metric/"))
-                        and check_finite(learners.agent)):
-                    raise TrainingDiverged(_diverged_message(config, chunk_start, t + 1, chunk))
-                record_evaluation(config, chunk, chunk["reward"].shape[1], t + 1, lambda: learners.agent,
-                                  parts.agent.obs_dim, spec.action_low)
-                logs.append(chunk, chunk["reward"].shape[1])
-                if checkpoint_dir is not None:
-                    ckpt.save(checkpoint_dir, config, learners, t + 1, logs.stacked())
-                if bar is not None:
-                    bar.update(t + 1 - chunk_start)
+                finish_chunk(parts, logs, chunk, t + 1 - chunk_start, t + 1, learners.agent,
+                             lambda: jax.device_get(learners), checkpoint_dir, bar)
                 pending, chunk_start, t_start = [], t + 1, time.perf_counter()
     finally:
         if bar is not None:

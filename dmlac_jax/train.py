@@ -253,7 +253,8 @@ def run_chunk(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
     return jax.vmap(one_seed)(states)
 
 
-_COMPILED: dict = {}
+_COMPILED: dict = {}  # compiled chunk programs of this process, oldest first
+_MAX_COMPILED = 8
 
 
 def seed_sharding(config: Config) -> NamedSharding | None:
@@ -289,6 +290,8 @@ def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chun
     key = (parts, env, total_steps, chunk_size, sharding, jax.tree.structure(signature),
            tuple((s.shape, str(s.dtype)) for s in jax.tree.leaves(signature)))
     if key not in _COMPILED:
+        if len(_COMPILED) >= _MAX_COMPILED:  # a sweep in one process keeps only recent programs
+            _COMPILED.pop(next(iter(_COMPILED)))
         run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,))
         t0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=None if sharding is None else
                                   NamedSharding(sharding.mesh, PartitionSpec()))
@@ -388,6 +391,28 @@ class _Logs:
         return {k: np.concatenate([c[k] for c in self.chunks], axis=1) for k in self.chunks[0]}
 
 
+def finish_chunk(parts: Components, logs: "_Logs", log: dict[str, np.ndarray], n_valid: int, t_end: int,
+                 agent_states: Any, snapshot, checkpoint_dir: str | None, bar) -> None:
+    """End-of-chunk bookkeeping of both loops, for the chunk that ends at step ``t_end``: stop with
+    :class:`TrainingDiverged` on a non-finite loss or parameter, run a due evaluation, keep the
+    logs, write the checkpoint (``snapshot()`` gives the state), advance the progress bar."""
+    from dmlac_jax import checkpoint as ckpt
+
+    config = parts.config
+    metrics_ok = all(np.isfinite(v[:, :n_valid]).all() for k, v in log.items() if k.startswith("metric/"))
+    if not (metrics_ok and check_finite(agent_states)):
+        raise TrainingDiverged(_diverged_message(config, t_end - n_valid, t_end, log))
+    record_evaluation(config, log, n_valid, t_end, lambda: _fetch(agent_states), parts.agent.obs_dim,
+                      parts.exploration.action_low)
+    logs.append(log, n_valid)
+    if checkpoint_dir is not None:
+        state = snapshot()
+        if jax.process_index() == 0:
+            ckpt.save(checkpoint_dir, config, state, t_end, logs.stacked())
+    if bar is not None:
+        bar.update(n_valid)
+
+
 def record_evaluation(config: Config, log: dict[str, np.ndarray], n_valid: int, t_done: int,
                       agent_states, obs_dim: int, action_low) -> None:
     """Write ``log["eval_return"] [num_seeds, chunk]``: NaN, except at the chunk's last step when
@@ -395,6 +420,7 @@ def record_evaluation(config: Config, log: dict[str, np.ndarray], n_valid: int, 
     (``agent_states`` is called only then)."""
     if not config.eval_every:
         return
+    action_low = np.asarray(action_low, np.float32)
     column = np.full(log["reward"].shape, np.nan)
     if t_done % config.eval_every == 0:
         from dmlac_jax.config import eval_env_id
@@ -525,20 +551,9 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
             log = _flatten_log(_fetch(log))
             run_seconds += time.perf_counter() - t_start
             n_valid = min(chunk, config.total_steps - t_done)
-            metrics_ok = all(np.isfinite(v[:, :n_valid]).all() for k, v in log.items() if k.startswith("metric/"))
-            if not (metrics_ok and check_finite(new_states.learner.agent)):
-                raise TrainingDiverged(_diverged_message(config, t_done, t_done + n_valid, log))
-            states = new_states
-            t_done += n_valid
-            record_evaluation(config, log, n_valid, t_done, lambda: _fetch(states.learner.agent),
-                              parts.agent.obs_dim, spec.action_low)
-            logs.append(log, n_valid)
-            if checkpoint_dir is not None:
-                snapshot = _fetch(states)
-                if jax.process_index() == 0:
-                    ckpt.save(checkpoint_dir, config, snapshot, t_done, logs.stacked())
-            if bar is not None:
-                bar.update(n_valid)
+            finish_chunk(parts, logs, log, n_valid, t_done + n_valid, new_states.learner.agent,
+                         lambda: _fetch(new_states), checkpoint_dir, bar)
+            states, t_done = new_states, t_done + n_valid
     finally:
         if bar is not None:
             bar.close()
