@@ -216,6 +216,9 @@ EXTRAS = {"pendulum-episodic": _extra_episodic, "mountaincar": _extra_mountainca
           "reacher-transfer": _extra_transfer, "gym-protocol": _extra_gym}
 
 
+NOTES_FILE = "NOTES.md"
+
+
 def render(results_root: str = DEFAULT_RESULTS_ROOT, out_path: str = DEFAULT_OUT) -> str:
     """The Markdown text of the results file (links relative to ``out_path``'s directory)."""
     out_dir = os.path.dirname(os.path.abspath(out_path))
@@ -280,6 +283,10 @@ def render(results_root: str = DEFAULT_RESULTS_ROOT, out_path: str = DEFAULT_OUT
                     sec += [f"![{name}: {key.replace('_', ' ')}]({rel})", ""]
         sections += sec
     lines += sections
+    notes = os.path.join(results_root, NOTES_FILE)
+    if os.path.isfile(notes):  # the hand-written analysis that goes with the generated tables
+        with open(notes) as f:
+            lines += ["", f.read().rstrip()]
     return "\n".join(lines).rstrip() + "\n"
 
 

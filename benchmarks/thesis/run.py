@@ -94,6 +94,20 @@ class Options:
 # ------------------------------------------------------------------------------------ helpers
 
 
+def _git_commit() -> str | None:
+    """The library's commit (with "+dirty" for uncommitted changes), to tell runs of versions apart."""
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=_HERE, capture_output=True,
+                              text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "dmlac_jax"], cwd=_HERE,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (head + ("+dirty" if dirty else "")) or None
+
+
 def _now() -> str:
     return datetime.datetime.now().astimezone().isoformat(timespec="seconds")
 
@@ -251,7 +265,7 @@ def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | 
     os.makedirs(run_dir, exist_ok=True)
     _write_json(runner_path, meta)
     checkpoint_dir = os.path.join(run_dir, CHECKPOINT_DIR)
-    session = {"started": _now(), "argv": sys.argv[:]}
+    session = {"started": _now(), "argv": sys.argv[:], "commit": _git_commit()}
     _log(f"{run_dir}: training {config.algo} (n={config.n_step}) on {config.env}, "
          f"{config.num_seeds} seed(s) x {config.total_steps} steps")
     t0 = time.perf_counter()
