@@ -101,7 +101,7 @@ def _git_commit() -> str | None:
     try:
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=_HERE, capture_output=True,
                               text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "dmlac_jax"], cwd=_HERE,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", ":/dmlac_jax"], cwd=_HERE,
                                capture_output=True, text=True, timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
