@@ -74,6 +74,7 @@ class Config:
     policy_activation: str | None = None  # None: same as activation
     bounding: str = "invert"  # invert | tanh | none
     predict_delta: bool = False
+    bias_init: str = "zeros"  # "zeros", or "normal": N(0, 1) as the original code
 
     # Environment options.
     obs_scale: tuple[float, ...] | None = None
@@ -162,7 +163,7 @@ def _require(ok: bool, field: str, value: Any, why: str) -> None:
 def validate(c: Config) -> None:
     """Raise ``ValueError`` naming the first invalid field of ``c``."""
     from dmlac_jax.exploration import KINDS, WARMUPS
-    from dmlac_jax.networks import ACTIVATIONS, BOUNDINGS
+    from dmlac_jax.networks import ACTIVATIONS, BIAS_INITS, BOUNDINGS
 
     def is_int(x):
         return isinstance(x, numbers.Integral) and not isinstance(x, (bool, np.bool_))
@@ -220,6 +221,7 @@ def validate(c: Config) -> None:
     _require(c.policy_activation is None or c.policy_activation in ACTIVATIONS, "policy_activation",
              c.policy_activation, f"must be None or one of {sorted(ACTIVATIONS)}")
     _require(c.bounding in BOUNDINGS, "bounding", c.bounding, f"must be one of {BOUNDINGS}")
+    _require(c.bias_init in BIAS_INITS, "bias_init", c.bias_init, f"must be one of {sorted(BIAS_INITS)}")
     _require(isinstance(c.embedding, bool), "embedding", c.embedding, "must be a bool")
     _require(isinstance(c.predict_delta, bool), "predict_delta", c.predict_delta, "must be a bool")
     _require(c.obs_scale is None or (isinstance(c.obs_scale, tuple) and all(is_num(x) for x in c.obs_scale)),

@@ -15,6 +15,7 @@ the leading dimensions are free, the last one is the feature dimension.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Callable, NamedTuple, Sequence
 
 import flax.linen as nn
@@ -32,8 +33,9 @@ ACTIVATIONS: dict[str, Activation] = {
 
 BOUNDINGS = ("invert", "tanh", "none")
 
-# Weights ~ N(0, 1/fan_in) (the original code's scheme), biases zero.
+# Weights ~ N(0, 1/fan_in) (the original code's scheme); biases zero, or N(0, 1) as the original.
 _kernel_init = nn.initializers.variance_scaling(1.0, "fan_in", "normal")
+BIAS_INITS = {"zeros": nn.initializers.zeros, "normal": nn.initializers.normal(stddev=1.0)}
 
 
 class MLP(nn.Module):
@@ -42,13 +44,15 @@ class MLP(nn.Module):
     hidden: Sequence[int]
     out_dim: int
     activation: str = "elu"
+    bias_init: str = "zeros"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
+        dense = partial(nn.Dense, kernel_init=_kernel_init, bias_init=BIAS_INITS[self.bias_init])
         for width in self.hidden:
-            x = act(nn.Dense(width, kernel_init=_kernel_init)(x))
-        return nn.Dense(self.out_dim, kernel_init=_kernel_init)(x)
+            x = act(dense(width)(x))
+        return dense(self.out_dim)(x)
 
 
 class StateActionMLP(nn.Module):
@@ -63,20 +67,22 @@ class StateActionMLP(nn.Module):
     hidden: Sequence[int] = (128,)
     embedding: bool = True
     activation: str = "elu"
+    bias_init: str = "zeros"
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
+        dense = partial(nn.Dense, kernel_init=_kernel_init, bias_init=BIAS_INITS[self.bias_init])
         if self.embedding:
-            hs = act(nn.Dense(self.embed_dim, kernel_init=_kernel_init, name="state_embed")(state))
-            ha = act(nn.Dense(self.embed_dim, kernel_init=_kernel_init, name="action_embed")(action))
+            hs = act(dense(self.embed_dim, name="state_embed")(state))
+            ha = act(dense(self.embed_dim, name="action_embed")(action))
             x = jnp.concatenate([hs, ha], axis=-1)
         else:
             x = jnp.concatenate([state, action], axis=-1)
-            x = act(nn.Dense(self.embed_dim, kernel_init=_kernel_init)(x))
+            x = act(dense(self.embed_dim)(x))
         for width in self.hidden:
-            x = act(nn.Dense(width, kernel_init=_kernel_init)(x))
-        return nn.Dense(self.out_dim, kernel_init=_kernel_init)(x)
+            x = act(dense(width)(x))
+        return dense(self.out_dim)(x)
 
 
 @jax.custom_vjp
@@ -118,12 +124,13 @@ class Policy(nn.Module):
     action_high: Sequence[float]
     bounding: str = "invert"
     activation: str = "elu"
+    bias_init: str = "zeros"
 
     @nn.compact
     def __call__(self, state: jax.Array) -> jax.Array:
         low = jnp.asarray(self.action_low, jnp.float32)
         high = jnp.asarray(self.action_high, jnp.float32)
-        y = MLP(self.hidden, low.shape[0], self.activation, name="mlp")(state)
+        y = MLP(self.hidden, low.shape[0], self.activation, self.bias_init, name="mlp")(state)
         if self.bounding == "invert":
             return invert_gradients(y, low, high)
         if self.bounding == "tanh":
@@ -146,12 +153,13 @@ class TransitionModel(nn.Module):
     embedding: bool = True
     activation: str = "elu"
     predict_delta: bool = False
+    bias_init: str = "zeros"
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
         out = StateActionMLP(
-            self.obs_dim, self.embed_dim, self.hidden, self.embedding, self.activation, name="net"
-        )(state, action)
+            self.obs_dim, self.embed_dim, self.hidden, self.embedding, self.activation, self.bias_init,
+            name="net")(state, action)
         return state + out if self.predict_delta else out
 
 
@@ -162,11 +170,12 @@ class ScalarStateActionNet(nn.Module):
     hidden: Sequence[int] = (128,)
     embedding: bool = True
     activation: str = "elu"
+    bias_init: str = "zeros"
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
         return StateActionMLP(
-            1, self.embed_dim, self.hidden, self.embedding, self.activation, name="net"
+            1, self.embed_dim, self.hidden, self.embedding, self.activation, self.bias_init, name="net"
         )(state, action)[..., 0]
 
 
@@ -175,10 +184,11 @@ class ValueNet(nn.Module):
 
     hidden: Sequence[int] = (256, 128)
     activation: str = "elu"
+    bias_init: str = "zeros"
 
     @nn.compact
     def __call__(self, state: jax.Array) -> jax.Array:
-        return MLP(self.hidden, 1, self.activation, name="mlp")(state)[..., 0]
+        return MLP(self.hidden, 1, self.activation, self.bias_init, name="mlp")(state)[..., 0]
 
 
 class NetworkSizes(NamedTuple):
@@ -201,6 +211,7 @@ def make_networks(
     policy_activation: str | None = None,
     bounding: str = "invert",
     predict_delta: bool = False,
+    bias_init: str = "zeros",
 ) -> dict[str, nn.Module]:
     """The modules of both agents, keyed ``policy``, ``value``, ``q``, ``transition``, ``reward``."""
     low = tuple(float(x) for x in np.asarray(action_low).reshape(-1))
@@ -209,12 +220,14 @@ def make_networks(
         raise ValueError(f"unknown activation {activation!r}; expected one of {sorted(ACTIVATIONS)}")
     if bounding not in BOUNDINGS:
         raise ValueError(f"unknown policy bounding {bounding!r}; expected one of {BOUNDINGS}")
+    if bias_init not in BIAS_INITS:
+        raise ValueError(f"unknown bias_init {bias_init!r}; expected one of {sorted(BIAS_INITS)}")
     sa = dict(embed_dim=sizes.embed_dim, hidden=tuple(sizes.sa_hidden), embedding=embedding,
-              activation=activation)
+              activation=activation, bias_init=bias_init)
     return {
         "policy": Policy(tuple(sizes.policy_hidden), low, high, bounding,
-                         policy_activation or activation),
-        "value": ValueNet(tuple(sizes.value_hidden), activation),
+                         policy_activation or activation, bias_init),
+        "value": ValueNet(tuple(sizes.value_hidden), activation, bias_init),
         "q": ScalarStateActionNet(**sa),
         "transition": TransitionModel(obs_dim, predict_delta=predict_delta, **sa),
         "reward": ScalarStateActionNet(**sa),

@@ -330,7 +330,7 @@ def _validate_env_spec(config: Config, obs_dim: int, low: np.ndarray, high: np.n
 
 
 _ARCH_FIELDS = ("policy_hidden", "value_hidden", "embed_dim", "sa_hidden", "embedding", "activation",
-                "policy_activation", "bounding", "predict_delta")
+                "policy_activation", "bounding", "predict_delta")  # bias_init only matters at init
 
 
 @jax.jit

@@ -133,3 +133,14 @@ def test_invert_gradients_pulls_policy_back_inside():
         trajectory.append(float(b[0]))
     assert max(trajectory) <= 1.0 + 0.1 + 1e-6
     assert trajectory[-1] > 0.85
+
+
+def test_bias_init_option():
+    s = jnp.zeros(S)
+    for bias_init, expected_std in (("zeros", 0.0), ("normal", 1.0)):
+        nets = make_networks(S, LOW, HIGH, bias_init=bias_init)
+        bias = nets["value"].init(jax.random.PRNGKey(0), s)["params"]["mlp"]["Dense_0"]["bias"]
+        assert bias.shape == (256,)
+        np.testing.assert_allclose(float(jnp.std(bias)), expected_std, atol=0.15)
+    with pytest.raises(ValueError, match="bias_init"):
+        make_networks(S, LOW, HIGH, bias_init="ones")

@@ -86,7 +86,7 @@ class AgentBase:
         return make_networks(self.obs_dim, self.action_low, self.action_high, sizes,
                              embedding=c.embedding, activation=c.activation,
                              policy_activation=c.policy_activation, bounding=c.bounding,
-                             predict_delta=c.predict_delta)
+                             predict_delta=c.predict_delta, bias_init=c.bias_init)
 
     @property
     def prioritized(self) -> bool:
