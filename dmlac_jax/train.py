@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -359,6 +360,9 @@ def train(config: Config, init: TrainResult | None = None, *, checkpoint_dir: st
     """
     if not isinstance(config, Config):
         raise ValueError(f"train() needs a dmlac_jax.Config, got {type(config).__name__}")
+    if config.learning_starts >= config.total_steps:
+        warnings.warn(f"learning_starts={config.learning_starts} >= total_steps={config.total_steps}: "
+                      "no update will run, only warm-up actions", stacklevel=2)
     if is_gymnasium_id(config.env):
         from dmlac_jax.host_loop import train_gymnasium
 

@@ -124,7 +124,8 @@ def test_episodic_pendulum_and_transfer_keep_networks_and_empty_replay():
     second_config = tiny("pendulum-episodic", total_steps=40, chunk_size=40, learning_starts=10, step_offset=40,
                          epsilon_horizon=80)
     # With zero updates in phase 2 the networks must come out exactly as they went in.
-    frozen = train(second_config.replace(learning_starts=40), init=first)
+    with pytest.warns(UserWarning, match="no update"):
+        frozen = train(second_config.replace(learning_starts=40), init=first)
     chex.assert_trees_all_equal(frozen.agent, first.agent)
     assert int(np.asarray(frozen.state.replay.size)[0]) == 40  # replay started empty
     with pytest.raises(ValueError, match="seeds"):
