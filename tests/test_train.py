@@ -91,8 +91,13 @@ def test_standard_time_limit_truncates_pendulum_at_200():
 
 def test_mountaincar_dmlac_with_ou_warmup_and_obs_scale():
     r = train(tiny("mountaincar", total_steps=60, chunk_size=60))
-    assert r.rewards.shape == (1, 60)
-    assert np.all(r.rewards <= 0.0) or r.terminated.any()
+    assert r.rewards.shape == (1, 60) and not r.terminated.any()
+    data = jax.tree.map(lambda x: np.asarray(x)[0, :60], r.state.replay.data)
+    # Observation scale (1, 10): MountainCar moves position by the unscaled new velocity.
+    np.testing.assert_allclose(data.next_obs[:, 0] - data.obs[:, 0], data.next_obs[:, 1] / 10.0, atol=1e-6)
+    # Warm-up actions (t < 20) are OU noise: strongly correlated step to step, unlike uniform draws.
+    warm = data.action[:20, 0]
+    assert np.corrcoef(warm[:-1], warm[1:])[0, 1] > 0.5
 
 
 def test_absorbing_transitions_are_stored_after_a_terminal_state():
