@@ -144,3 +144,20 @@ def test_bias_init_option():
         np.testing.assert_allclose(float(jnp.std(bias)), expected_std, atol=0.15)
     with pytest.raises(ValueError, match="bias_init"):
         make_networks(S, LOW, HIGH, bias_init="ones")
+
+
+def test_elu_matches_numpy_value_and_derivative_including_extremes():
+    from dmlac_jax.networks import elu
+
+    x = np.array([-200.0, -30.0, -5.0, -1.0, -1e-3, -1e-8, 0.0, 1e-8, 1e-3, 0.7, 3.0, 90.0, 1e30], np.float32)
+    xd = x.astype(np.float64)
+    expected = np.where(xd > 0, xd, np.expm1(np.minimum(xd, 0.0)))
+    np.testing.assert_allclose(np.asarray(elu(jnp.asarray(x))), expected, rtol=1e-6, atol=2e-7)
+    # derivative: 1 for x > 0, exp(x) otherwise (1 at 0, as jax.nn.elu); finite everywhere
+    grad = np.asarray(jax.vmap(jax.grad(elu))(jnp.asarray(x)))
+    np.testing.assert_allclose(grad, np.where(xd > 0, 1.0, np.exp(np.minimum(xd, 0.0))), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(grad, np.asarray(jax.vmap(jax.grad(jax.nn.elu))(jnp.asarray(x))), rtol=1e-6, atol=1e-7)
+    # second derivative (through the custom JVP): 0 for x > 0, exp(x) for x < 0
+    xs = jnp.asarray([-2.0, -0.5, 0.5, 2.0], jnp.float32)
+    np.testing.assert_allclose(np.asarray(jax.vmap(jax.grad(jax.grad(elu)))(xs)),
+                               [np.exp(-2.0), np.exp(-0.5), 0.0, 0.0], rtol=1e-6)
