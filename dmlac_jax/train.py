@@ -162,13 +162,17 @@ def store_transition(parts: Components, agent_state: Any, replay: ReplayState, t
                      key: jax.Array) -> ReplayState:
     """Add the transition (at the priorities of ``config.new_priority``); after a terminal state
     DMLAC also stores K absorbing transitions ``(s_T, random a, s_T, r=0)`` (sections 2.2, 4.3) in
-    its model and reward streams."""
+    its model and reward streams.
+
+    The transition and its K absorbing rows go in as one ``add_batch`` of K + 1 rows (the absorbing
+    rows valid only after a terminal state): one write per stream's sum tree per step instead of
+    two, which also spares XLA a copy of every leaf array between the writes."""
     agent, config = parts.agent, parts.config
     buffer = agent.replay_buffer
-    replay = buffer.add(replay, transition, agent.new_priorities(agent_state, replay, transition))
+    own = agent.new_priorities(agent_state, replay, transition)
     k = config.absorbing_transitions
     if not agent.stores_absorbing or k == 0:
-        return replay
+        return buffer.add(replay, transition, own)
     low = jnp.asarray(agent.action_low, jnp.float32)
     high = jnp.asarray(agent.action_high, jnp.float32)
     absorbing = Transition(
@@ -178,11 +182,16 @@ def store_transition(parts: Components, agent_state: Any, replay: ReplayState, t
         next_obs=jnp.broadcast_to(transition.next_obs, (k,) + transition.next_obs.shape),
         terminated=jnp.ones((k,), jnp.bool_),
     )
-    valid = jnp.broadcast_to(transition.terminated, (k,))
+    rows = jax.tree.map(lambda x, a: jnp.concatenate([jnp.asarray(x, a.dtype)[None], a]), transition, absorbing)
+    valid = jnp.concatenate([jnp.ones((1,), jnp.bool_), jnp.broadcast_to(transition.terminated, (k,))])
     priorities = None
     if buffer.num_streams:
-        priorities = jnp.broadcast_to(agent.absorbing_priorities(replay), (k, buffer.num_streams))
-    return buffer.add_batch(replay, absorbing, valid=valid, priorities=priorities)
+        # A new transition at the running maximum leaves that maximum unchanged, so the absorbing
+        # rows see the same maxima as when they were stored after it.
+        first = replay.max_priority if own is None else own
+        priorities = jnp.concatenate(
+            [first[None], jnp.broadcast_to(agent.absorbing_priorities(replay), (k, buffer.num_streams))])
+    return buffer.add_batch(replay, rows, valid=valid, priorities=priorities)
 
 
 def learn_step(parts: Components, learner: Learner, transition: Transition, done: jax.Array,
