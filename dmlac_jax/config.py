@@ -18,6 +18,7 @@ import numpy as np
 ALGOS = ("dmlac", "ddpg")
 REPLAYS = ("prioritized", "uniform")
 NEW_PRIORITIES = ("max", "error")
+TD_PRIORITIES = ("abs", "clipped")
 TIME_LIMITS = ("none", "standard")
 
 
@@ -52,6 +53,10 @@ class Config:
     per_beta: float = 0.4
     per_eps: float = 1e-6
     new_priority: str = "max"  # a new transition's priority: "max" (section 3.3) or "error" (its own)
+    # TD-error priorities (DMLAC's value stream, DDPG's critic stream): "abs" |delta| + eps (section
+    # 3.3), or "clipped" max(delta, 0) + eps (the original code: over-estimated states drop out).
+    td_priority: str = "abs"
+    rescore_per_step: int = 0  # entries whose priorities are recomputed after each step's updates
     absorbing_transitions: int = 10  # K absorbing transitions stored per terminal state (DMLAC)
 
     # Exploration.
@@ -201,6 +206,9 @@ def validate(c: Config) -> None:
     _require(is_num(c.ou_theta) and c.ou_theta >= 0, "ou_theta", c.ou_theta, "must be >= 0")
     _require(c.replay in REPLAYS, "replay", c.replay, f"must be one of {REPLAYS}")
     _require(c.new_priority in NEW_PRIORITIES, "new_priority", c.new_priority, f"must be one of {NEW_PRIORITIES}")
+    _require(c.td_priority in TD_PRIORITIES, "td_priority", c.td_priority, f"must be one of {TD_PRIORITIES}")
+    _require(is_int(c.rescore_per_step) and 0 <= c.rescore_per_step <= c.replay_capacity, "rescore_per_step",
+             c.rescore_per_step, f"must be an integer in [0, replay_capacity={c.replay_capacity}]")
     _require(is_num(c.per_alpha) and c.per_alpha >= 0, "per_alpha", c.per_alpha, "must be >= 0")
     _require(is_num(c.per_beta) and 0 <= c.per_beta <= 1, "per_beta", c.per_beta, "must be in [0, 1]")
     _require(is_num(c.per_eps) and c.per_eps >= 0, "per_eps", c.per_eps, "must be >= 0")

@@ -222,15 +222,17 @@ class ReplayBuffer:
         return tuple(levels)
 
     def update_priorities(self, state: ReplayState, stream: int, indices: jax.Array,
-                          errors: jax.Array) -> ReplayState:
-        """Set stream ``stream``'s priorities of slots ``indices [B]`` to ``p = |errors| + eps``."""
+                          errors: jax.Array, valid: jax.Array | None = None) -> ReplayState:
+        """Set stream ``stream``'s priorities of slots ``indices [B]`` to ``p = |errors| + eps``
+        (only where ``valid [B]``, if given)."""
         self._check_stream(stream)
         chex.assert_equal_shape([indices, errors])
         p = jnp.abs(errors).astype(jnp.float32) + self.eps
+        write_at = indices if valid is None else jnp.where(valid, indices, self.tree_capacity)
         tree = list(state.tree)
-        tree[stream] = self._set_leaves(tree[stream], indices, indices, self._mass(p))
-        return state.replace(
-            tree=tuple(tree), max_priority=state.max_priority.at[stream].max(jnp.max(p)))
+        tree[stream] = self._set_leaves(tree[stream], write_at, indices, self._mass(p))
+        p_max = jnp.max(p if valid is None else jnp.where(valid, p, 0.0))
+        return state.replace(tree=tuple(tree), max_priority=state.max_priority.at[stream].max(p_max))
 
     # ------------------------------------------------------------------------------ reading
 

@@ -196,8 +196,9 @@ def store_transition(parts: Components, agent_state: Any, replay: ReplayState, t
 
 def learn_step(parts: Components, learner: Learner, transition: Transition, done: jax.Array,
                t: jax.Array) -> tuple[Learner, jax.Array, dict[str, jax.Array]]:
-    """Store ``transition``, run the U fused updates once ``t >= learning_starts``, and restart the
-    exploration noise if the episode ended (``done``).
+    """Store ``transition``, run the U fused updates once ``t >= learning_starts`` (then rescore
+    ``rescore_per_step`` entries' priorities), and restart the exploration noise if the episode
+    ended (``done``).
 
     ``t`` must not be batched (it is shared by all seeds) so the ``lax.cond`` stays a real branch
     under ``vmap`` and no update is computed before learning starts.
@@ -208,7 +209,8 @@ def learn_step(parts: Components, learner: Learner, transition: Transition, done
     metric_shapes = jax.eval_shape(agent.update, learner.agent, replay, k_update)[2]
 
     def run_updates(operands):
-        return agent.update(*operands)
+        agent_state, replay_state, metrics = agent.update(*operands)
+        return agent_state, agent.rescore(agent_state, replay_state, t), metrics
 
     def skip(operands):
         agent_state, replay_state, _ = operands

@@ -153,3 +153,57 @@ def test_absorbing_priorities_leave_the_value_stream():
     np.testing.assert_array_equal(np.asarray(p)[2], 0.0)
     np.testing.assert_array_equal(np.asarray(p)[:2], np.asarray(replay.max_priority)[:2])
     assert isinstance(agent, DMLAC) and isinstance(_agent("ddpg"), DDPG)
+
+
+@pytest.mark.parametrize("algo", ["dmlac", "ddpg"])
+def test_clipped_td_priority_zeroes_only_negative_td_errors_of_the_td_stream(algo):
+    """td_priority="clipped" (the original code): p = max(delta, 0) + eps in the TD stream only."""
+    agent = _agent(algo, td_priority="clipped", new_priority="error")
+    abs_agent = _agent(algo, new_priority="error")
+    errors = jnp.array([[-2.0, 0.5, -0.25], [1.5, -3.0, 0.75]])[:, :agent.num_streams]
+    td = agent.td_stream
+    clipped = np.asarray(agent.priority_errors(errors))
+    expected = np.asarray(errors).copy()
+    expected[:, td] = np.maximum(expected[:, td], 0.0)
+    np.testing.assert_array_equal(clipped, expected)
+    np.testing.assert_array_equal(np.asarray(abs_agent.priority_errors(errors)), np.asarray(errors))
+    for stream in range(agent.num_streams):
+        np.testing.assert_array_equal(np.asarray(agent.priority_errors(errors[:, stream], stream)),
+                                      expected[:, stream])
+    # A stored transition's own priorities go through the same rule.
+    state = agent.init(jax.random.PRNGKey(0))
+    replay = _filled_replay(agent)
+    tr = jax.tree.map(lambda x: x[0], replay.data)
+    own = np.array(agent.transition_errors(state, tr))
+    own[td] = max(own[td], 0.0)
+    np.testing.assert_allclose(np.asarray(agent.new_priorities(state, replay, tr)),
+                               np.abs(own) + agent.config.per_eps, rtol=1e-6)
+
+
+def test_rescore_recomputes_a_moving_window_and_keeps_absorbing_entries_out_of_the_value_stream():
+    k = 40
+    agent = _agent("dmlac", rescore_per_step=k, per_alpha=1.0, per_eps=0.0)
+    buf = agent.replay_buffer
+    state = agent.init(jax.random.PRNGKey(1))
+    replay = _filled_replay(agent)  # N = 200 entries, priority 1 everywhere
+    # Entry 7 is absorbing: out of the value stream.
+    replay = buf.update_priorities(replay, 2, jnp.array([7]), jnp.array([0.0]))
+    replay = replay.replace(tree=tuple(
+        levels if s != 2 else agent.replay_buffer._set_leaves(levels, jnp.array([7]), jnp.array([7]), jnp.zeros(1))
+        for s, levels in enumerate(replay.tree)))
+    t = 6  # window (6 * 40 + [0, 40)) mod 200 = slots 40 ... 79; a second call at t = 0: 0 ... 39
+    out = jax.jit(agent.rescore)(state, replay, jnp.int32(t))
+    out = jax.jit(agent.rescore)(state, out, jnp.int32(0))
+    errors = np.abs(np.asarray(jax.vmap(lambda tr: agent.transition_errors(state, tr))(
+        jax.tree.map(lambda x: x[:N], replay.data))))  # [N, 3]
+    leaves = np.stack([np.asarray(levels[-1])[:N] for levels in out.tree], axis=1)
+    window = np.arange(80)
+    expected = np.ones((N, 3), np.float32)
+    expected[window] = errors[window]
+    expected[7, 2] = 0.0
+    np.testing.assert_allclose(leaves, expected, rtol=1e-5, atol=1e-7)
+    # The ancestors are the sums of their leaves (the tree stays consistent).
+    for levels in out.tree:
+        np.testing.assert_allclose(float(levels[0].sum()), float(levels[-1].sum()), rtol=1e-5)
+    # Off by default.
+    assert _agent("dmlac").rescore(state, replay, jnp.int32(3)) is replay

@@ -171,6 +171,8 @@ def test_divergence_stops_with_a_clear_error_and_keeps_last_checkpoint(tmp_path)
     (dict(discount=-0.1), "discount"), (dict(tau=2.0), "tau"), (dict(batch_size=512, replay_capacity=256), "batch_size"),
     (dict(replay="fifo"), "replay"), (dict(time_limit="forever"), "time_limit"), (dict(exploration="boltzmann"), "exploration"),
     (dict(critic_lr=float("nan")), "critic_lr"), (dict(policy_hidden=(0,)), "policy_hidden"), (dict(num_seeds=0), "num_seeds"),
+    (dict(td_priority="signed"), "td_priority"), (dict(rescore_per_step=-1), "rescore_per_step"),
+    (dict(rescore_per_step=300, replay_capacity=256, batch_size=16), "rescore_per_step"),
 ])
 def test_bad_config_values_name_the_field(overrides, field):
     with pytest.raises(ValueError, match=field):

@@ -75,6 +75,7 @@ class AgentBase:
     ``stores_absorbing`` (with ``absorbing_priorities`` when true)."""
 
     num_streams: int  # priority streams the agent's replay buffer needs when prioritized
+    td_stream: int  # the stream prioritized by a TD error (DMLAC's value, DDPG's critic)
     stores_absorbing: bool
 
     @property
@@ -113,10 +114,44 @@ class AgentBase:
     def new_priorities(self, state: Any, replay_state: ReplayState, transition: Any) -> jax.Array | None:
         """Raw priorities ``[num_streams]`` of a transition about to be stored: ``None`` (each
         stream's running maximum, section 3.3) with ``new_priority="max"``, or ``|error| + eps``
-        of the transition itself with ``"error"`` (the original code)."""
+        of the transition itself with ``"error"`` (the original code; see :meth:`priority_errors`)."""
         if not self.prioritized or self.config.new_priority == "max":
             return None
-        return jnp.abs(self.transition_errors(state, transition)) + self.config.per_eps
+        errors = self.priority_errors(self.transition_errors(state, transition))
+        return jnp.abs(errors) + self.config.per_eps
+
+    def priority_errors(self, errors: jax.Array, stream: int | None = None) -> jax.Array:
+        """The errors whose magnitude (+ eps) becomes the priority: ``errors`` of ``stream``, or
+        ``[..., num_streams]`` of every stream when ``stream is None``. With
+        ``td_priority="clipped"`` (the original code) a negative TD error ``R - V(s) < 0`` (an
+        over-estimated state) counts as 0, so that state is drawn at priority eps until rescored."""
+        if self.config.td_priority == "abs":
+            return errors
+        if stream is None:
+            is_td = jnp.arange(self.num_streams) == self.td_stream
+            return jnp.where(is_td, jnp.maximum(errors, 0.0), errors)
+        return jnp.maximum(errors, 0.0) if stream == self.td_stream else errors
+
+    def rescore(self, state: Any, replay_state: ReplayState, t: jax.Array) -> ReplayState:
+        """Recompute the priorities of ``rescore_per_step`` stored entries in every stream under
+        the current networks (the original code re-scored 100 entries per step). The entries are
+        taken in turn, a window moving through the filled buffer by K slots per step:
+        ``(t K + [0, K)) mod size``. An entry at mass 0 in a stream (absorbing transitions in
+        DMLAC's value stream) stays out of it."""
+        k = self.config.rescore_per_step
+        if not self.prioritized or k == 0:
+            return replay_state
+        buffer = self.replay_buffer
+        size = jnp.maximum(replay_state.size, 1)
+        indices = (jnp.asarray(t, jnp.int32) * k + jnp.arange(k, dtype=jnp.int32)) % size
+        batch = jax.tree.map(lambda x: x[indices], replay_state.data)
+        errors = jax.vmap(lambda tr: self.transition_errors(state, tr))(batch)  # [K, num_streams]
+        for stream in range(self.num_streams):
+            in_stream = replay_state.tree[stream][-1][indices] > 0
+            replay_state = buffer.update_priorities(replay_state, stream, indices,
+                                                    self.priority_errors(errors[:, stream], stream),
+                                                    valid=in_stream)
+        return replay_state
 
     def _draw(self, replay_state: ReplayState, key: chex.PRNGKey, stream: int) -> Sample:
         return draw(self.replay_buffer, replay_state, key, self.config.batch_size,
@@ -126,4 +161,5 @@ class AgentBase:
                           errors: jax.Array) -> ReplayState:
         if not self.prioritized:
             return replay_state
-        return self.replay_buffer.update_priorities(replay_state, stream, indices, errors)
+        return self.replay_buffer.update_priorities(replay_state, stream, indices,
+                                                    self.priority_errors(errors, stream))

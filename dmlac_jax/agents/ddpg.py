@@ -40,6 +40,7 @@ class DDPG(AgentBase):
     config: Config
 
     num_streams = 1
+    td_stream = CRITIC_STREAM
 
     @property
     def optimizers(self) -> dict[str, optax.GradientTransformation]:

@@ -46,6 +46,7 @@ class DMLAC(AgentBase):
     config: Config
 
     num_streams = 3
+    td_stream = VALUE_STREAM
 
     @property
     def optimizers(self) -> dict[str, optax.GradientTransformation]:
