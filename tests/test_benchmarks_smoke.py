@@ -159,3 +159,17 @@ def test_throughput_helpers():
     assert throughput.is_gym("Pendulum-v1") and not throughput.is_gym("pendulum")
     text = throughput.table([{"algo": "ddpg", "env": "pendulum", "num_seeds": 1, "steps": 3, "error": "x"}])
     assert "ERROR" in text
+
+
+def test_profile_update_groups_kernels_by_family_and_runs(capsys):
+    import profile_update
+
+    assert profile_update.family("ynn_fusion.45") == "ynn_fusion"
+    assert profile_update.family("multiply_add_fusion") == "multiply_add_fusion"
+    assert profile_update.family("copy.700") == "copy"
+    assert profile_update.main(["--algo", "ddpg", "--seeds", "1", "--batch-size", "8", "--calls", "1",
+                                "--top", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "ddpg, 1 seed(s), B=8" in out and "kernel family" in out
+    shares = [float(line.split()[-1].rstrip("%")) for line in out.splitlines()[3:] if line.strip()]
+    assert len(shares) == 5 and all(0 < x <= 100 for x in shares) and shares == sorted(shares, reverse=True)

@@ -1,0 +1,93 @@
+#!/usr/bin/env python
+"""Where one agent update's time goes, by kernel kind: a ``jax.profiler`` trace of the compiled,
+seed-vmapped ``agent.update`` (U updates) at the thesis sizes, summed per kernel family.
+
+    python benchmarks/profile_update.py                       # DMLAC n=1, 5 seeds, B=256, prioritized
+    python benchmarks/profile_update.py --algo dmlac5 --seeds 1 --batch-size 64 --replay uniform
+
+Kernel families are the XLA CPU thunk names without their numeric suffix (``ynn_fusion`` =
+YNNPACK-fused matmuls, ``dot`` = plain matmul kernels, ``*exponential*`` fusions = ELU, ...); the
+profiler adds overhead, so read the shares, not the absolute microseconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import os
+import re
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import _common as C  # noqa: E402
+
+_HOST_EVENTS = ("ThunkExecutor", "$", "Pjit", "Common", "PjRt", "TaskDispatcher", "ParseArguments")
+
+
+def family(name: str) -> str:
+    return re.sub(r"[._]\d+$", "", name)
+
+
+def kernel_times(trace_dir: str) -> tuple[collections.Counter, collections.Counter]:
+    """Total microseconds and counts per kernel family in the trace written to ``trace_dir``."""
+    files = glob.glob(os.path.join(trace_dir, "**", "*.trace.json.gz"), recursive=True)
+    if not files:
+        raise RuntimeError(f"no profiler trace under {trace_dir}")
+    events = json.load(gzip.open(files[0]))["traceEvents"]
+    total, count = collections.Counter(), collections.Counter()
+    for e in events:
+        name = e.get("name", "")
+        if e.get("ph") != "X" or " " in name or name.startswith(_HOST_EVENTS):
+            continue
+        total[family(name)] += e["dur"]
+        count[family(name)] += 1
+    return total, count
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--algo", default="dmlac1", help="ddpg | dmlac<n_step> (default dmlac1)")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--batch-size", type=int, default=256)
+    ap.add_argument("--replay", choices=("prioritized", "uniform"), default="prioritized")
+    ap.add_argument("--calls", type=int, default=3, help="profiled calls of the U-update function")
+    ap.add_argument("--top", type=int, default=16)
+    args = ap.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+
+    from dmlac_jax.agents import make_agent
+
+    config = C.thesis_config(args.algo, batch_size=args.batch_size, replay=args.replay)
+    agent = make_agent(config, 3, [-2.0], [2.0])
+    states = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), args.seeds))
+    replay = C.filled_replay(agent)
+    replays = jax.tree.map(lambda x: jnp.stack([x] * args.seeds), replay)
+    keys = jax.random.split(jax.random.PRNGKey(1), args.seeds)
+    update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1)).lower(states, replays, keys).compile()
+    for _ in range(2):  # warm-up
+        states, replays, metrics = update(states, replays, keys)
+    jax.block_until_ready(metrics)
+    with tempfile.TemporaryDirectory() as d:
+        with jax.profiler.trace(d):
+            for _ in range(args.calls):
+                states, replays, metrics = update(states, replays, keys)
+            jax.block_until_ready(metrics)
+        total, count = kernel_times(d)
+    n = args.calls * config.updates_per_step
+    whole = sum(total.values())
+    print(f"{args.algo}, {args.seeds} seed(s), B={args.batch_size}, {args.replay} replay: kernels of one "
+          f"(vmapped) update, {whole / n / 1e3:.2f} ms in the trace")
+    rows = [[k, f"{t / n:.1f}", f"{count[k] / n:.1f}", f"{t / whole:.1%}"] for k, t in total.most_common(args.top)]
+    print(C.format_table(["kernel family", "us/update", "kernels/update", "share"], rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
