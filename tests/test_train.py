@@ -281,3 +281,21 @@ def test_transfer_phase_does_not_replay_the_first_phases_random_numbers():
 def test_bad_eval_env_fails_before_training():
     with pytest.raises(ValueError, match="eval_env"):
         train(tiny(eval_every=40, eval_env="MountainCarContinuous-v0"))
+
+
+def test_training_rescores_priorities_after_each_steps_updates():
+    """rescore_per_step is wired into the training step: with K = replay size every stored entry
+    is re-scored after the last step's updates, so every value-stream priority equals
+    max(delta, 0) + eps under the final networks (td_priority="clipped")."""
+    config = tiny(total_steps=40, chunk_size=40, replay_capacity=40, rescore_per_step=40,
+                  td_priority="clipped", per_alpha=1.0)
+    r = train(config)
+    parts = make_components(config, 3, np.array([-2.0]), np.array([2.0]))
+    agent, replay = parts.agent, jax.tree.map(lambda x: x[0], r.state.replay)
+    agent_state = jax.tree.map(lambda x: x[0], r.agent)
+    assert int(replay.size) == 40
+    errors = np.asarray(jax.vmap(lambda tr: agent.transition_errors(agent_state, tr))(replay.data))
+    leaves = np.stack([np.asarray(levels[-1])[:40] for levels in replay.tree], axis=1)
+    np.testing.assert_allclose(leaves[:, 2], np.maximum(errors[:, 2], 0.0) + config.per_eps, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(leaves[:, :2], np.abs(errors[:, :2]) + config.per_eps, rtol=1e-4, atol=1e-6)
+    assert np.any(errors[:, 2] < 0)  # the clipping was exercised
