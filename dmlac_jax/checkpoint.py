@@ -74,6 +74,14 @@ def config_differences(saved: Config, config: Config) -> list[str]:
     return sorted(k for k in mine if mine[k] != theirs[k] and k not in _RESUMABLE_DIFFERENCES)
 
 
+def _fill_missing(template: Any, saved: Any) -> Any:
+    """``saved`` with every key it lacks taken from ``template`` (state-dict nests of dicts), so a
+    checkpoint written before a state field was added still loads; the new field starts fresh."""
+    if not isinstance(template, dict) or not isinstance(saved, dict):
+        return saved
+    return {k: _fill_missing(v, saved[k]) if k in saved else v for k, v in template.items()}
+
+
 def load(directory: str, config: Config, template: Any) -> tuple[Any, int, dict[str, np.ndarray]]:
     """Read a checkpoint into the structure of ``template``; ``config`` must match the saved one."""
     payload = _read(directory)
@@ -81,6 +89,7 @@ def load(directory: str, config: Config, template: Any) -> tuple[Any, int, dict[
     if diff:
         raise ValueError(f"checkpoint in {directory!r} was written by a different config; differing "
                          f"fields: {diff}. Use another directory or resume=False.")
-    state = serialization.from_state_dict(template, payload["state"])
+    saved = _fill_missing(serialization.to_state_dict(template), payload["state"])
+    state = serialization.from_state_dict(template, saved)
     state = jax.tree.map(lambda t, x: np.asarray(x, dtype=np.asarray(t).dtype), template, state)
     return state, int(payload["step"]), dict(payload.get("logs") or {})

@@ -62,6 +62,9 @@ class Config:
     # Exploration.
     exploration: str = "epsilon_greedy"  # epsilon_greedy | ou | gaussian | none
     warmup: str = "uniform"  # actions before learning_starts: uniform | ou
+    # The warm-up actions also continue until this many episodes have ended (learning still starts
+    # at learning_starts): MountainCar's "OU noise for one episode" (thesis section 6.2.2) is 1.
+    warmup_episodes: int = 0
     epsilon_degree: float = 4.0
     epsilon_horizon: int | None = None  # T of eps_t = ((T - t)/T)^degree; None: total_steps + step_offset
     step_offset: int = 0  # global step of this run's first step (continuing a schedule)
@@ -188,7 +191,7 @@ def validate(c: Config) -> None:
              "must be a positive integer")
     _require(c.eval_every is None or eval_env_id(c) is not None, "eval_env", c.eval_env,
              f"is needed with eval_every for env {c.env!r} (no Gymnasium counterpart is known)")
-    for name in ("seed", "learning_starts", "absorbing_transitions", "step_offset"):
+    for name in ("seed", "learning_starts", "absorbing_transitions", "step_offset", "warmup_episodes"):
         v = getattr(c, name)
         _require(is_int(v) and v >= 0, name, v, "must be a non-negative integer")
     _require(c.learning_starts >= 1, "learning_starts", c.learning_starts,
@@ -253,8 +256,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     "pendulum-episodic": dict(_COMMON, env="pendulum-episodic", total_steps=4_000, batch_size=256,
                               discount=0.9, n_step=1, exploration="epsilon_greedy", epsilon_degree=4.0,
                               absorbing_transitions=0),
+    # OU noise is the action until the first episode ends (thesis 6.2.2: "explore ... with OU noise
+    # for one episode. After that, there is no more exploration"); learning starts at step 256.
     "mountaincar": dict(_COMMON, env="mountaincar", total_steps=8_000, batch_size=64, discount=0.99,
-                        n_step=1, exploration="none", warmup="ou", obs_scale=(1.0, 10.0),
+                        n_step=1, exploration="none", warmup="ou", warmup_episodes=1, obs_scale=(1.0, 10.0),
                         absorbing_transitions=10),
     "reacher": dict(_COMMON, env="reacher", total_steps=8_000, batch_size=64, discount=0.9, n_step=1,
                     exploration="epsilon_greedy", epsilon_degree=4.0, reacher_target=(-0.159, 0.069)),

@@ -5,8 +5,9 @@ functions of an :class:`ExplorationState` (the OU process value), so they run in
 training scan and under ``vmap`` over seeds. Executed actions are always clipped to the bounds.
 
 Before ``warmup_steps`` the agent does not act: actions are uniform random in the box (the thesis'
-"random actions before learning starts") or, with ``warmup="ou"``, the OU noise itself
-(MountainCar, where OU noise is the action for the first episode's 256 steps).
+"random actions before learning starts") or, with ``warmup="ou"``, the OU noise itself. With
+``warmup_episodes = N`` the warm-up actions continue until N episodes have ended, however long
+that takes (MountainCar: "OU noise for one episode", thesis section 6.2.2).
 """
 
 from __future__ import annotations
@@ -25,9 +26,11 @@ WARMUPS = ("uniform", "ou")
 
 @struct.dataclass
 class ExplorationState:
-    """``ou [A] f32``: the Ornstein-Uhlenbeck process value (starts at ``mu``)."""
+    """``ou [A] f32``: the Ornstein-Uhlenbeck process value (starts at ``mu``); ``episodes [] i32``:
+    how many episodes have ended (for ``warmup_episodes``)."""
 
     ou: jax.Array
+    episodes: jax.Array
 
 
 def polynomial_epsilon(t: jax.Array, horizon: int | jax.Array, degree: float) -> jax.Array:
@@ -51,6 +54,7 @@ class Exploration:
     action_high: tuple[float, ...]
     kind: str = "epsilon_greedy"
     warmup_steps: int = 0
+    warmup_episodes: int = 0  # the warm-up also lasts until this many episodes have ended
     warmup: str = "uniform"
     epsilon_horizon: int = 1
     epsilon_degree: float = 4.0
@@ -66,6 +70,8 @@ class Exploration:
             raise ValueError(f"unknown exploration {self.kind!r}; expected one of {KINDS}")
         if self.warmup not in WARMUPS:
             raise ValueError(f"unknown warmup {self.warmup!r}; expected one of {WARMUPS}")
+        if self.warmup_episodes < 0:
+            raise ValueError(f"warmup_episodes must be >= 0, got {self.warmup_episodes}")
         if self.epsilon_horizon < 1:
             raise ValueError(f"epsilon_horizon must be >= 1, got {self.epsilon_horizon}")
 
@@ -78,11 +84,13 @@ class Exploration:
         return jnp.asarray(self.action_high, jnp.float32)
 
     def init(self) -> ExplorationState:
-        return ExplorationState(ou=jnp.full((len(self.action_low),), self.ou_mu, jnp.float32))
+        return ExplorationState(ou=jnp.full((len(self.action_low),), self.ou_mu, jnp.float32),
+                                episodes=jnp.zeros((), jnp.int32))
 
     def reset(self, state: ExplorationState, done: jax.Array) -> ExplorationState:
-        """Restart the OU process at ``mu`` where an episode ended (``done [] bool``)."""
-        return state.replace(ou=jnp.where(done, self.ou_mu, state.ou))
+        """Restart the OU process at ``mu`` where an episode ended (``done [] bool``) and count it."""
+        return state.replace(ou=jnp.where(done, self.ou_mu, state.ou),
+                             episodes=state.episodes + jnp.asarray(done, jnp.int32))
 
     def epsilon(self, t: jax.Array) -> jax.Array:
         return polynomial_epsilon(t + self.step_offset, self.epsilon_horizon, self.epsilon_degree)
@@ -108,5 +116,6 @@ class Exploration:
             action = greedy_action
 
         warmup_action = ou if self.warmup == "ou" else uniform
-        action = jnp.where(t < self.warmup_steps, warmup_action, action)
+        warming_up = (t < self.warmup_steps) | (state.episodes < self.warmup_episodes)
+        action = jnp.where(warming_up, warmup_action, action)
         return jnp.clip(action, low, high), state.replace(ou=ou)

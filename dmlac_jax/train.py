@@ -123,6 +123,7 @@ def build_exploration(config: Config, action_low, action_high) -> Exploration:
         action_low=tuple(float(x) for x in np.asarray(action_low).reshape(-1)),
         action_high=tuple(float(x) for x in np.asarray(action_high).reshape(-1)),
         kind=config.exploration, warmup_steps=config.learning_starts, warmup=config.warmup,
+        warmup_episodes=config.warmup_episodes,
         epsilon_horizon=config.schedule_horizon, epsilon_degree=config.epsilon_degree,
         step_offset=config.step_offset, ou_theta=config.ou_theta, ou_sigma=config.ou_sigma,
         gaussian_sigma=config.gaussian_sigma)

@@ -38,7 +38,7 @@ def _select(e, state, key, greedy, t):
 def _select_many(e, ou, greedy, t, seed):
     """``N`` independent one-step draws from the same state ``ou``: (actions [N, A], new ou [N, A])."""
     keys = jax.random.split(jax.random.PRNGKey(seed), N)
-    state = ExplorationState(ou=ou)
+    state = ExplorationState(ou=ou, episodes=np.int32(0))
     actions, states = jax.vmap(lambda k: e.select(state, k, greedy, t))(keys)
     return actions, states.ou
 
@@ -213,11 +213,11 @@ def test_ou_state_starts_at_mu_and_resets_only_where_done():
     assert isinstance(s0, ExplorationState)
     np.testing.assert_array_equal(np.asarray(s0.ou), [0.25, 0.25])
     assert s0.ou.dtype == np.float32
-    s = ExplorationState(ou=np.array([0.9, -0.4], np.float32))
+    s = ExplorationState(ou=np.array([0.9, -0.4], np.float32), episodes=np.int32(0))
     np.testing.assert_array_equal(np.asarray(e.reset(s, np.bool_(True)).ou), [0.25, 0.25])
     np.testing.assert_array_equal(np.asarray(e.reset(s, np.bool_(False)).ou), s.ou)
     # Batched over seeds: only the finished episodes restart.
-    batch = ExplorationState(ou=np.array([[0.9, -0.4], [0.1, 0.2], [-1.0, 3.0]], np.float32))
+    batch = ExplorationState(ou=np.array([[0.9, -0.4], [0.1, 0.2], [-1.0, 3.0]], np.float32), episodes=np.zeros(3, np.int32))
     out = np.asarray(jax.jit(jax.vmap(e.reset))(batch, np.array([True, False, True])).ou)
     np.testing.assert_array_equal(out[[0, 2]], 0.25)
     np.testing.assert_array_equal(out[1], batch.ou[1])
@@ -293,6 +293,30 @@ def test_ou_warmup_action_is_the_ou_noise(kind):
     assert not np.array_equal(a3, a4)
 
 
+def test_warmup_lasts_until_the_given_number_of_episodes_has_ended():
+    """warmup_episodes=1 (MountainCar): OU actions past warmup_steps until the first episode ends."""
+    e = expl(kind="none", warmup_steps=5, warmup="ou", warmup_episodes=1, ou_sigma=0.6)
+    s = e.init()
+    assert int(s.episodes) == 0
+    key = jax.random.PRNGKey(0)
+    greedy = np.array([0.3, -0.2], np.float32)
+    a, s1 = _select(e, s, key, greedy, np.int32(5000))  # long after warmup_steps, no episode ended
+    np.testing.assert_allclose(np.asarray(a), np.clip(np.asarray(s1.ou), LOW_NP, HIGH_NP), rtol=1e-6)
+    s2 = e.reset(s1, np.bool_(False))
+    assert int(s2.episodes) == 0
+    s3 = e.reset(s2, np.bool_(True))  # the first episode ends: OU restarts at mu, the count is 1
+    assert int(s3.episodes) == 1 and np.all(np.asarray(s3.ou) == 0.0)
+    a, _ = _select(e, s3, key, greedy, np.int32(5001))
+    np.testing.assert_array_equal(np.asarray(a), np.clip(greedy, LOW_NP, HIGH_NP))  # greedy from now on
+    # Without warmup_episodes the warm-up ends at warmup_steps whatever the episodes.
+    a, _ = _select(expl(kind="none", warmup_steps=5, warmup="ou"), s, key, greedy, np.int32(5))
+    np.testing.assert_array_equal(np.asarray(a), np.clip(greedy, LOW_NP, HIGH_NP))
+    # Episodes are counted per seed under vmap.
+    batch = jax.vmap(lambda _: e.init())(np.arange(3))
+    out = jax.jit(jax.vmap(e.reset))(batch, np.array([True, False, True]))
+    np.testing.assert_array_equal(np.asarray(out.episodes), [1, 0, 1])
+
+
 # ------------------------------------------------------------------------------ gaussian / none
 
 
@@ -345,7 +369,7 @@ def test_executed_actions_always_within_bounds(kwargs):
 @pytest.mark.parametrize(
     "kwargs",
     [dict(kind="boltzmann"), dict(kind=""), dict(warmup="gaussian"), dict(warmup="none"),
-     dict(epsilon_horizon=0), dict(epsilon_horizon=-5)],
+     dict(epsilon_horizon=0), dict(epsilon_horizon=-5), dict(warmup_episodes=-1)],
 )
 def test_invalid_configuration_raises(kwargs):
     with pytest.raises(ValueError):
@@ -373,7 +397,7 @@ def test_select_rejects_wrong_action_shape():
 def test_select_under_jit_and_vmap_over_seeds(kind):
     e = expl(kind=kind, epsilon_horizon=10, ou_sigma=0.5)
     n = 3
-    states = ExplorationState(ou=np.array([[0.0, 0.0], [0.5, -0.5], [1.0, 2.0]], np.float32))
+    states = ExplorationState(ou=np.array([[0.0, 0.0], [0.5, -0.5], [1.0, 2.0]], np.float32), episodes=np.zeros(3, np.int32))
     keys = np.asarray(jax.random.split(jax.random.PRNGKey(5), n))
     greedy = np.array([[0.3, 1.7], [-0.2, 3.0], [0.9, 0.1]], np.float32)
     t = np.array([0, 3, 20], np.int32)
@@ -381,14 +405,14 @@ def test_select_under_jit_and_vmap_over_seeds(kind):
     actions, new_ou = np.asarray(actions), np.asarray(new.ou)
     assert actions.shape == (n, 2) and new_ou.shape == (n, 2)
     for b in range(n):
-        s_b = ExplorationState(ou=states.ou[b])
+        s_b = ExplorationState(ou=states.ou[b], episodes=np.int32(0))
         a_j, s_j = _select(e, s_b, keys[b], greedy[b], t[b])
         np.testing.assert_allclose(actions[b], np.asarray(a_j), rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(new_ou[b], np.asarray(s_j.ou), rtol=1e-6, atol=1e-7)
     # Seeds are independent: different keys give different OU states.
     assert len({tuple(r) for r in new_ou}) == n
     # Eager select agrees with jit.
-    a_e, s_e = e.select(ExplorationState(ou=states.ou[1]), keys[1], greedy[1], t[1])
+    a_e, s_e = e.select(ExplorationState(ou=states.ou[1], episodes=np.int32(0)), keys[1], greedy[1], t[1])
     np.testing.assert_allclose(np.asarray(a_e), actions[1], rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(np.asarray(s_e.ou), new_ou[1], rtol=1e-6, atol=1e-7)
     if kind == "epsilon_greedy":

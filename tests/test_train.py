@@ -205,6 +205,29 @@ def test_load_result_restores_a_checkpointed_run_without_training(tmp_path, pend
     assert restored.steps_run == 0
 
 
+def test_checkpoint_written_before_a_state_field_existed_still_loads(tmp_path, pendulum_two_seeds):
+    """A checkpoint without the exploration state's `episodes` field (added later) loads, the
+    missing field taken fresh from the template; everything stored is restored as it was."""
+    from flax import serialization as ser
+
+    from dmlac_jax import load_result
+
+    config = tiny(num_seeds=2, seed=3)
+    train(config, checkpoint_dir=str(tmp_path))
+    with open(ckpt.path(str(tmp_path)), "rb") as f:
+        payload = ser.msgpack_restore(f.read())
+    explore = payload["state"]["learner"]["explore"]
+    assert "episodes" in explore
+    del explore["episodes"]
+    with open(ckpt.path(str(tmp_path)), "wb") as f:
+        f.write(ser.msgpack_serialize(payload))
+    restored = load_result(str(tmp_path))
+    np.testing.assert_array_equal(np.asarray(restored.state.explore.episodes), [0, 0])
+    np.testing.assert_array_equal(restored.rewards, pendulum_two_seeds.rewards)
+    chex.assert_trees_all_equal(restored.agent, pendulum_two_seeds.agent)
+    assert ckpt._fill_missing({"a": 1, "b": {"c": 2, "d": 3}}, {"b": {"c": 5}}) == {"a": 1, "b": {"c": 5, "d": 3}}
+
+
 def test_periodic_evaluation_in_the_gymnasium_counterpart():
     r = train(tiny(total_steps=80, chunk_size=50, eval_every=40, eval_episodes=1))
     assert r.evaluations["step"].tolist() == [40, 80]
