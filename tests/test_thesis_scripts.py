@@ -197,3 +197,12 @@ def test_config_comparison_fills_in_fields_added_since():
     assert run._config_diff(saved, c) == []
     saved["batch_size"] = 64
     assert run._config_diff(saved, c) == ["batch_size"]
+
+
+def test_ou_first_episode_counts_steps_to_the_goal():
+    import ou_first_episode  # in THESIS, on sys.path
+
+    short = ou_first_episode.first_goal_steps(3, 50)  # 50 steps cannot climb the hill
+    assert short.shape == (3,) and np.all(short == -1)
+    long = ou_first_episode.first_goal_steps(2, 20_000)
+    assert np.all(long > 50) and np.all(long <= 20_000)
