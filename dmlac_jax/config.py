@@ -261,13 +261,17 @@ PRESETS: dict[str, dict[str, Any]] = {
     "mountaincar": dict(_COMMON, env="mountaincar", total_steps=8_000, batch_size=64, discount=0.99,
                         n_step=1, exploration="none", warmup="ou", warmup_episodes=1, obs_scale=(1.0, 10.0),
                         absorbing_transitions=10),
+    # Reacher on Brax's `generalized` pipeline: its arm (MJCF gear 200) tracks MuJoCo's Reacher,
+    # which the thesis used; `spring` (the library default, 3x faster) has a gear-25 arm. The env
+    # step is ~0.1 ms of a ~90 ms training step, so fidelity costs nothing here.
     "reacher": dict(_COMMON, env="reacher", total_steps=8_000, batch_size=64, discount=0.9, n_step=1,
-                    exploration="epsilon_greedy", epsilon_degree=4.0, reacher_target=(-0.159, 0.069)),
+                    exploration="epsilon_greedy", epsilon_degree=4.0, reacher_target=(-0.159, 0.069),
+                    brax_backend="generalized"),
     # Phase 1 of the transfer experiment; phase 2 is the same preset with
     # reacher_target=REACHER_TARGET_UPPER_LEFT, step_offset=5000, learning_starts=100 (see experiments).
     "reacher-transfer": dict(_COMMON, env="reacher", total_steps=5_000, batch_size=64, discount=0.9,
                              n_step=1, exploration="epsilon_greedy", epsilon_degree=4.0,
-                             epsilon_horizon=10_000, reacher_target=(0.109, -0.179)),
+                             epsilon_horizon=10_000, reacher_target=(0.109, -0.179), brax_backend="generalized"),
 }
 
 REACHER_TARGET_BOTTOM_RIGHT = (0.109, -0.179)
