@@ -263,7 +263,7 @@ PRESETS: dict[str, dict[str, Any]] = {
                         absorbing_transitions=10),
     # Reacher on Brax's `generalized` pipeline: its arm (MJCF gear 200) tracks MuJoCo's Reacher,
     # which the thesis used; `spring` (the library default, 3x faster) has a gear-25 arm. The env
-    # step is ~0.1 ms of a ~90 ms training step, so fidelity costs nothing here.
+    # step is well under 1 % of a training step (docs/DESIGN.md), so fidelity costs nothing here.
     "reacher": dict(_COMMON, env="reacher", total_steps=8_000, batch_size=64, discount=0.9, n_step=1,
                     exploration="epsilon_greedy", epsilon_degree=4.0, reacher_target=(-0.159, 0.069),
                     brax_backend="generalized"),
