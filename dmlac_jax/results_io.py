@@ -44,15 +44,17 @@ EPISODES_COLUMNS = ("seed", "episode", "return", "length")
 
 
 def run_label(config: Config | dict[str, Any]) -> str:
-    """A legend label from a config: "DDPG", "DMLAC 1-step", "DMLAC 3-step λ=0.5"."""
+    """A legend label from a config: "DDPG", "DMLAC 1-step", "DMLAC 3-step λ=0.5", with ", uniform"
+    appended when the run used uniform replay (the presets use prioritized replay, as the thesis did)."""
     c = config.to_dict() if isinstance(config, Config) else dict(config)
     algo = str(c.get("algo", "?"))
+    suffix = ", uniform" if c.get("replay") == "uniform" else ""
     if algo != "dmlac":
-        return algo.upper()
+        return algo.upper() + suffix
     n = int(c.get("n_step", 1))
     if n == 1:
-        return "DMLAC 1-step"
-    return f"DMLAC {n}-step λ={float(c.get('lam', 0.5)):g}"
+        return "DMLAC 1-step" + suffix
+    return f"DMLAC {n}-step λ={float(c.get('lam', 0.5)):g}" + suffix
 
 
 def _write_csv(path: str, header: tuple[str, ...] | list[str], rows) -> None:

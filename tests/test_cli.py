@@ -77,6 +77,8 @@ def test_parse_overrides_and_config():
     config = Config.preset("pendulum", **overrides)
     assert run_label(config) == "DMLAC 4-step λ=0.7"
     assert run_label(config.replace(n_step=1)) == "DMLAC 1-step" and run_label(config.replace(algo="ddpg")) == "DDPG"
+    assert run_label(config.replace(replay="uniform")) == "DMLAC 4-step λ=0.7, uniform"
+    assert run_label(config.replace(algo="ddpg", replay="uniform")) == "DDPG, uniform"
     with pytest.raises(OverrideError, match="no_such_field"):
         parse_overrides(["no_such_field=1"])
     with pytest.raises(OverrideError, match="field=value"):

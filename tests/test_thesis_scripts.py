@@ -109,7 +109,9 @@ def _assert_png(path):
 def test_quick_pendulum_writes_run_dirs_summary_and_figure(pendulum_out):
     run, root, _ = pendulum_out
     exp_dir = os.path.join(root, "pendulum")
-    for key in ("dmlac-1step", "ddpg"):
+    keys = [v.key for v in spec.EXPERIMENTS["pendulum"].variants]
+    assert keys == ["dmlac-1step", "dmlac-1step-uniform", "ddpg"]
+    for key in keys:
         d = os.path.join(exp_dir, key)
         for f in ("config.json", "rewards.csv", "episodes.csv", "summary.json", "runner.json",
                   "checkpoint/checkpoint.msgpack"):
@@ -121,7 +123,7 @@ def test_quick_pendulum_writes_run_dirs_summary_and_figure(pendulum_out):
 
     with open(os.path.join(exp_dir, "summary.csv"), newline="") as f:
         rows = list(csv.DictReader(f))
-    assert [r["variant"] for r in rows] == ["dmlac-1step", "ddpg"]
+    assert [r["variant"] for r in rows] == keys
     exp = json.load(open(os.path.join(exp_dir, "experiment.json")))
     for r in rows:
         values = [float(v) for v in r["values"].split()]
@@ -157,7 +159,8 @@ def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):
     assert f"]({link})" in text
     # Experiments without results say so and show no numbers of ours.
     section = text.split("## MountainCarContinuous")[1].split("\n## ")[0]
-    assert section.count("| not run |") == 3 and "Command (not run yet)" in section
+    assert section.count("| not run |") == len(spec.EXPERIMENTS["mountaincar"].variants) == 5
+    assert "Command (not run yet)" in section and "DMLAC 3-step λ=0.5, uniform" in section
 
 
 # ---------------------------------------------------------------------- experiment configs
@@ -184,6 +187,9 @@ def test_transfer_and_gym_protocol_configs():
 
     m = run.standard_config(spec.EXPERIMENTS["mountaincar"], spec.DMLAC_3, run.Options(steps=800, quick=True))
     assert (m.total_steps, m.n_step, m.policy_hidden, m.learning_starts) == (800, 3, (16, 16), 200)
+    # The uniform-replay variants change the replay and nothing else.
+    u = run.standard_config(spec.EXPERIMENTS["mountaincar"], spec.DMLAC_3_UNIFORM, run.Options(steps=800, quick=True))
+    assert u.replay == "uniform" and m.replay == "prioritized" and u.replace(replay="prioritized") == m
 
 
 def test_config_comparison_fills_in_fields_added_since():
