@@ -212,3 +212,19 @@ def test_ou_first_episode_counts_steps_to_the_goal():
     assert short.shape == (3,) and np.all(short == -1)
     long = ou_first_episode.first_goal_steps(2, 20_000)
     assert np.all(long > 50) and np.all(long <= 20_000)
+
+
+def test_expert_under_epsilon_bounds_the_pendulum_protocol():
+    import expert_under_epsilon as ex  # in THESIS, on sys.path
+
+    steps, horizon = 400, 400
+    expert = ex.cumulative_rewards("expert", 4, steps, horizon, 4.0)
+    noisy = ex.cumulative_rewards("expert+epsilon", 4, steps, horizon, 4.0)
+    random = ex.cumulative_rewards("random", 4, steps, horizon, 4.0)
+    assert expert.shape == noisy.shape == random.shape == (4, steps)
+    # The expert swings up and then holds the pendulum: the last 100 steps cost almost nothing.
+    assert np.all(expert[:, -1] - expert[:, -101] > -1.0)
+    # Exploration costs the expert reward, and random actions cost far more (means over 4 seeds).
+    assert random[:, -1].mean() < noisy[:, -1].mean() < expert[:, -1].mean()
+    # Energy pumping from rest at the bottom: the pump never leaves the torque at 0 there.
+    assert float(ex.expert_action(np.float32(np.pi), np.float32(0.0))) == ex.MAX_TORQUE
