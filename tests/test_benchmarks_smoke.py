@@ -173,3 +173,15 @@ def test_profile_update_groups_kernels_by_family_and_runs(capsys):
     assert "ddpg, 1 seed(s), B=8" in out and "kernel family" in out
     shares = [float(line.split()[-1].rstrip("%")) for line in out.splitlines()[3:] if line.strip()]
     assert len(shares) == 5 and all(0 < x <= 100 for x in shares) and shares == sorted(shares, reverse=True)
+
+
+def test_shared_work_counts_products_and_finds_the_shared_state_branches(capsys):
+    import shared_work
+
+    assert shared_work.dot_count(lambda x: x @ x, jnp.ones((4, 4))) == 1
+    assert shared_work.dot_count(lambda x: (x @ x, x @ x.T), jnp.ones((4, 4))) == 2
+    assert shared_work.main(["--batch-size", "8"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    # n = 1: the models' state branches on the start states run once for the policy loss and the
+    # value targets; n = 5: the first imagined step is inside the scan, so nothing is merged.
+    assert lines[0].endswith("(2 computed once for both)") and lines[1].endswith("(0 computed once for both)")
