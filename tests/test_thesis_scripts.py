@@ -226,5 +226,10 @@ def test_expert_under_epsilon_bounds_the_pendulum_protocol():
     assert np.all(expert[:, -1] - expert[:, -101] > -1.0)
     # Exploration costs the expert reward, and random actions cost far more (means over 4 seeds).
     assert random[:, -1].mean() < noisy[:, -1].mean() < expert[:, -1].mean()
+    # Episodic Pendulum: the expert holds it up for 100 steps early; random actions never do.
+    _, first_end = ex.rollouts("expert", 3, 300, horizon, 4.0, env_name="pendulum-episodic")
+    assert np.all((first_end >= 101) & (first_end <= 300))
+    _, first_end = ex.rollouts("random", 3, 300, horizon, 4.0, env_name="pendulum-episodic")
+    assert np.all(first_end == -1)
     # Energy pumping from rest at the bottom: the pump never leaves the torque at 0 there.
     assert float(ex.expert_action(np.float32(np.pi), np.float32(0.0))) == ex.MAX_TORQUE

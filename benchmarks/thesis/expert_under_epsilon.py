@@ -6,9 +6,12 @@ acts on the library's continuing Pendulum port under the preset's epsilon-greedy
 probability ``eps_t = ((T - t) / T)^4`` (T = 2,500) the executed action is uniform in [-2, 2],
 otherwise the expert's. That is the best a learner can do under the thesis' exploration, up to how
 good the expert is, so it bounds every agent's cumulative reward on the thesis' Pendulum protocol.
-Also printed: the expert without exploration, and uniform random actions throughout.
+Also printed: the expert without exploration, and uniform random actions throughout. With
+``--preset pendulum-episodic`` (T = 4,000; an episode ends once the pendulum has been held up for
+100 steps, then the env resets) it also prints the step at which the first episode ends.
 
     python benchmarks/thesis/expert_under_epsilon.py --seeds 100
+    python benchmarks/thesis/expert_under_epsilon.py --seeds 100 --preset pendulum-episodic
 """
 
 from __future__ import annotations
@@ -40,20 +43,30 @@ def expert_action(th: jax.Array, thdot: jax.Array) -> jax.Array:
     return jnp.where(jnp.abs(angle) < 0.6, balance, pump)
 
 
-def cumulative_rewards(mode: str, seeds: int, steps: int, horizon: int, degree: float, seed: int = 0) -> np.ndarray:
-    """``[seeds, steps]`` cumulative rewards; ``mode`` is "expert", "expert+epsilon" or "random"."""
-    env = make_env("pendulum")
+def _pendulum_state(env_state):
+    """The innermost ``PendulumState`` of a (wrapped) Pendulum env state."""
+    while hasattr(env_state, "inner"):
+        env_state = env_state.inner
+    return env_state
+
+
+def rollouts(mode: str, seeds: int, steps: int, horizon: int, degree: float, seed: int = 0,
+             env_name: str = "pendulum") -> tuple[np.ndarray, np.ndarray]:
+    """``[seeds, steps]`` cumulative rewards and ``[seeds]`` steps to the first episode's end (-1:
+    none); ``mode`` is "expert", "expert+epsilon" or "random". A terminated episode resets the env."""
+    env = make_env(env_name)
 
     def one(key):
         k_reset, k_run = jax.random.split(key)
         env_state, _ = env.reset(k_reset)
 
         def body(carry, inp):
-            env_state, total = carry
+            env_state, total, first_end = carry
             t, k = inp
-            k_coin, k_uniform, k_env = jax.random.split(k, 3)
+            k_coin, k_uniform, k_env, k_reset = jax.random.split(k, 4)
             uniform = jax.random.uniform(k_uniform, (), jnp.float32, -MAX_TORQUE, MAX_TORQUE)
-            expert = expert_action(env_state.th, env_state.thdot)
+            pendulum = _pendulum_state(env_state)
+            expert = expert_action(pendulum.th, pendulum.thdot)
             if mode == "random":
                 action = uniform
             elif mode == "expert":
@@ -63,32 +76,48 @@ def cumulative_rewards(mode: str, seeds: int, steps: int, horizon: int, degree: 
                 action = jnp.where(explore, uniform, expert)
             env_state, ts = env.step(env_state, action[None], k_env)
             total = total + ts.reward
-            return (env_state, total), total
+            first_end = jnp.where((first_end < 0) & ts.terminated, t + 1, first_end)
+            fresh, _ = env.reset(k_reset)
+            env_state = jax.tree.map(lambda new, old: jnp.where(ts.terminated, new, old), fresh, env_state)
+            return (env_state, total, first_end), total
 
-        ts_ = jnp.arange(steps)
-        _, totals = jax.lax.scan(body, (env_state, jnp.float32(0.0)), (ts_, jax.random.split(k_run, steps)))
-        return totals
+        init = (env_state, jnp.float32(0.0), jnp.int32(-1))
+        (_, _, first_end), totals = jax.lax.scan(body, init, (jnp.arange(steps), jax.random.split(k_run, steps)))
+        return totals, first_end
 
     keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
-    return np.asarray(jax.jit(jax.vmap(one))(keys))
+    totals, first_end = jax.jit(jax.vmap(one))(keys)
+    return np.asarray(totals), np.asarray(first_end)
+
+
+def cumulative_rewards(mode: str, seeds: int, steps: int, horizon: int, degree: float, seed: int = 0) -> np.ndarray:
+    """``[seeds, steps]`` cumulative rewards on the continuing Pendulum (see :func:`rollouts`)."""
+    return rollouts(mode, seeds, steps, horizon, degree, seed)[0]
 
 
 def main(argv=None) -> int:
-    c = Config.preset("pendulum")
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", choices=("pendulum", "pendulum-episodic"), default="pendulum")
     ap.add_argument("--seeds", type=int, default=100)
-    ap.add_argument("--steps", type=int, default=c.total_steps)
+    ap.add_argument("--steps", type=int, default=None, help="default: the preset's length")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    c = Config.preset(args.preset)
+    steps = args.steps or c.total_steps
     horizon, degree = c.schedule_horizon, c.epsilon_degree
-    print(f"Pendulum, {args.seeds} seeds x {args.steps} steps; epsilon = ((T - t) / T)^{degree:g}, T = {horizon}")
-    checkpoints = [s for s in (500, 1000, 1500, 2000) if s < args.steps] + [args.steps]
-    print("cumulative reward, mean over seeds [min, max], at step " + ", ".join(f"{s:,}" for s in checkpoints))
+    print(f"{args.preset}, {args.seeds} seeds x {steps} steps; epsilon = ((T - t) / T)^{degree:g}, T = {horizon}")
+    checkpoints = [s for s in range(500, steps, 500)] + [steps]
+    print("cumulative reward, mean over seeds, at step " + ", ".join(f"{s:,}" for s in checkpoints))
     for mode in ("expert", "expert+epsilon", "random"):
-        totals = cumulative_rewards(mode, args.seeds, args.steps, horizon, degree, args.seed)
+        totals, first_end = rollouts(mode, args.seeds, steps, horizon, degree, args.seed, c.env)
         cells = [f"{totals[:, s - 1].mean():,.0f}" for s in checkpoints]
         final = totals[:, -1]
-        print(f"  {mode:15s} " + "  ".join(cells) + f"   (final min {final.min():,.0f}, max {final.max():,.0f})")
+        line = f"  {mode:15s} " + "  ".join(cells) + f"   (final min {final.min():,.0f}, max {final.max():,.0f})"
+        if args.preset == "pendulum-episodic":
+            ended = first_end[first_end > 0]
+            line += (f"; first episode ended in {len(ended)}/{args.seeds} seeds"
+                     + (f", median step {np.median(ended):,.0f} (min {ended.min():,}, max {ended.max():,})" if len(ended) else ""))
+        print(line)
     return 0
 
 
