@@ -23,8 +23,8 @@ DMLAC_3 = Variant("dmlac-3step", {"algo": "dmlac", "n_step": 3, "lam": 0.5}, "DM
 DMLAC_5 = Variant("dmlac-5step", {"algo": "dmlac", "n_step": 5, "lam": 0.5}, "DMLAC 5-step λ=0.5")
 DDPG = Variant("ddpg", {"algo": "ddpg"}, "DDPG")
 # DMLAC with uniform replay (one minibatch for all four updates, Algorithm 1) in place of the presets'
-# prioritized replay (the thesis' setting). On Pendulum and MountainCar the presets' PER (alpha = 1,
-# no importance weights) is what kept our DMLAC below the thesis (docs/results/NOTES.md).
+# prioritized replay (the thesis' setting). The presets' PER (alpha = 1, no importance weights) is
+# what kept our DMLAC below the thesis on Pendulum, MountainCar and Reacher (docs/results/NOTES.md).
 DMLAC_1_UNIFORM = Variant("dmlac-1step-uniform", {"algo": "dmlac", "n_step": 1, "replay": "uniform"},
                           "DMLAC 1-step, uniform")
 DMLAC_3_UNIFORM = Variant("dmlac-3step-uniform", {"algo": "dmlac", "n_step": 3, "lam": 0.5, "replay": "uniform"},
