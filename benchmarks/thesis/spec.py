@@ -27,6 +27,8 @@ DDPG = Variant("ddpg", {"algo": "ddpg"}, "DDPG")
 # what kept our DMLAC below the thesis on Pendulum, MountainCar and Reacher (docs/results/NOTES.md).
 DMLAC_1_UNIFORM = Variant("dmlac-1step-uniform", {"algo": "dmlac", "n_step": 1, "replay": "uniform"},
                           "DMLAC 1-step, uniform")
+DMLAC_5_UNIFORM = Variant("dmlac-5step-uniform", {"algo": "dmlac", "n_step": 5, "lam": 0.5, "replay": "uniform"},
+                          "DMLAC 5-step λ=0.5, uniform")
 DMLAC_3_UNIFORM = Variant("dmlac-3step-uniform", {"algo": "dmlac", "n_step": 3, "lam": 0.5, "replay": "uniform"},
                           "DMLAC 3-step λ=0.5, uniform")
 
@@ -61,9 +63,9 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                {"dmlac-1step": 6_700.0, "dmlac-3step": 6_650.0, "dmlac-1step-uniform": 6_700.0,
                 "dmlac-3step-uniform": 6_650.0, "ddpg": 5_500.0}),
     Experiment("reacher", "Reacher (8,000 steps)", "Reacher", "reacher", 8_000,
-               (DMLAC_1, DMLAC_5, DMLAC_1_UNIFORM, DDPG), "6.8",
+               (DMLAC_1, DMLAC_5, DMLAC_1_UNIFORM, DMLAC_5_UNIFORM, DDPG), "6.8",
                {"dmlac-1step": -1_700.0, "dmlac-5step": -1_645.0, "dmlac-1step-uniform": -1_700.0,
-                "ddpg": -2_100.0}),
+                "dmlac-5step-uniform": -1_645.0, "ddpg": -2_100.0}),
     Experiment("reacher-transfer", "Reacher transfer (5,000 + 5,000 steps)", "Reacher transfer",
                "reacher-transfer", 5_000,
                (DMLAC_1, DMLAC_5, DDPG), "6.9",
