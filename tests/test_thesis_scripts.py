@@ -233,3 +233,13 @@ def test_expert_under_epsilon_bounds_the_pendulum_protocol():
     assert np.all(first_end == -1)
     # Energy pumping from rest at the bottom: the pump never leaves the torque at 0 there.
     assert float(ex.expert_action(np.float32(np.pi), np.float32(0.0))) == ex.MAX_TORQUE
+
+
+def test_every_variant_label_is_the_one_its_config_gets():
+    from dmlac_jax import Config
+    from dmlac_jax.results_io import run_label
+
+    for exp in spec.EXPERIMENTS.values():
+        for v in exp.variants:
+            assert run_label(Config.preset(exp.preset, **v.overrides)) == v.label, (exp.name, v.key)
+            assert exp.reference is None or v.key in exp.reference, (exp.name, v.key)

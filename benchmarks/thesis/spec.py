@@ -27,10 +27,10 @@ DDPG = Variant("ddpg", {"algo": "ddpg"}, "DDPG")
 # what kept our DMLAC below the thesis on Pendulum, MountainCar and Reacher (docs/results/NOTES.md).
 DMLAC_1_UNIFORM = Variant("dmlac-1step-uniform", {"algo": "dmlac", "n_step": 1, "replay": "uniform"},
                           "DMLAC 1-step, uniform")
-DMLAC_5_UNIFORM = Variant("dmlac-5step-uniform", {"algo": "dmlac", "n_step": 5, "lam": 0.5, "replay": "uniform"},
-                          "DMLAC 5-step λ=0.5, uniform")
 DMLAC_3_UNIFORM = Variant("dmlac-3step-uniform", {"algo": "dmlac", "n_step": 3, "lam": 0.5, "replay": "uniform"},
                           "DMLAC 3-step λ=0.5, uniform")
+DMLAC_5_UNIFORM = Variant("dmlac-5step-uniform", {"algo": "dmlac", "n_step": 5, "lam": 0.5, "replay": "uniform"},
+                          "DMLAC 5-step λ=0.5, uniform")
 
 
 @dataclasses.dataclass(frozen=True)
