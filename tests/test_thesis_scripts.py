@@ -217,20 +217,29 @@ def test_ou_first_episode_counts_steps_to_the_goal():
 def test_expert_under_epsilon_bounds_the_pendulum_protocol():
     import expert_under_epsilon as ex  # in THESIS, on sys.path
 
-    steps, horizon = 400, 400
-    expert = ex.cumulative_rewards("expert", 4, steps, horizon, 4.0)
-    noisy = ex.cumulative_rewards("expert+epsilon", 4, steps, horizon, 4.0)
-    random = ex.cumulative_rewards("random", 4, steps, horizon, 4.0)
+    from dmlac_jax import Config
+
+    steps = 400
+    short = Config.preset("pendulum", total_steps=steps)  # random actions for t < 256, then epsilon
+    expert = ex.rollouts("expert", short, 4)[0]
+    noisy = ex.rollouts("expert+epsilon", short, 4)[0]
+    random = ex.rollouts("random", short, 4)[0]
     assert expert.shape == noisy.shape == random.shape == (4, steps)
     # The expert swings up and then holds the pendulum: the last 100 steps cost almost nothing.
     assert np.all(expert[:, -1] - expert[:, -101] > -1.0)
     # Exploration costs the expert reward, and random actions cost far more (means over 4 seeds).
     assert random[:, -1].mean() < noisy[:, -1].mean() < expert[:, -1].mean()
     # Episodic Pendulum: the expert holds it up for 100 steps early; random actions never do.
-    _, first_end = ex.rollouts("expert", 3, 300, horizon, 4.0, env_name="pendulum-episodic")
+    episodic = Config.preset("pendulum-episodic", total_steps=300)
+    _, first_end = ex.rollouts("expert", episodic, 3)
     assert np.all((first_end >= 101) & (first_end <= 300))
-    _, first_end = ex.rollouts("random", 3, 300, horizon, 4.0, env_name="pendulum-episodic")
+    _, first_end = ex.rollouts("random", episodic, 3)
     assert np.all(first_end == -1)
+    # Held up from the first step whose last-100-step mean reward is above -0.1: reward -1 for 150
+    # steps, then 0: after step 241 the window (steps 142-241) holds 9 rewards of -1, mean -0.09;
+    # a run never held up gives -1.
+    rewards = np.concatenate([-np.ones((1, 150)), np.zeros((1, 200))], axis=1)
+    assert ex.held_up_step(np.cumsum(np.concatenate([rewards, -np.ones((1, 350))]), axis=1)) == [241, -1]
     # Energy pumping from rest at the bottom: the pump never leaves the torque at 0 there.
     assert float(ex.expert_action(np.float32(np.pi), np.float32(0.0))) == ex.MAX_TORQUE
 
