@@ -252,3 +252,15 @@ def test_every_variant_label_is_the_one_its_config_gets():
         for v in exp.variants:
             assert run_label(Config.preset(exp.preset, **v.overrides)) == v.label, (exp.name, v.key)
             assert exp.reference is None or v.key in exp.reference, (exp.name, v.key)
+
+
+def test_mountaincar_extras_show_goals_and_median_trip_lengths():
+    data = {"variants": {
+        "ddpg": {"label": "DDPG", "seeds_reaching_goal": 1, "first_goal_step": [1303, None],
+                 "num_episodes": [3, 0], "median_episode_length_after_first": [73.5, None]},
+        "old": {"label": "DMLAC 1-step", "seeds_reaching_goal": 1, "first_goal_step": [900],
+                "num_episodes": [1]},  # an experiment.json written before the column existed
+    }}
+    lines = report._extra_mountaincar(data)
+    assert "| DDPG | 1/2 | 3, 0 | 1303, never | 73.5, — |" in lines
+    assert "| DMLAC 1-step | 1/1 | 1 | 900 | — |" in lines

@@ -149,13 +149,14 @@ def _extra_mountaincar(data: dict[str, Any]) -> list[str]:
         if "seeds_reaching_goal" not in e:
             continue
         firsts = ", ".join("never" if x is None else str(x) for x in e["first_goal_step"])
+        medians = ", ".join("—" if x is None else f"{x:g}" for x in e.get("median_episode_length_after_first", []))
         rows.append([e["label"], f"{e['seeds_reaching_goal']}/{len(e['first_goal_step'])}",
-                     ", ".join(str(n) for n in e["num_episodes"]), firsts])
+                     ", ".join(str(n) for n in e["num_episodes"]), firsts, medians or "—"])
     if not rows:
         return []
     return ["", "Reaching the goal (a terminated episode):", "",
-            *_table(["variant", "seeds reaching the goal", "episodes per seed", "step of the first goal per seed"],
-                    rows)]
+            *_table(["variant", "seeds reaching the goal", "episodes per seed", "step of the first goal per seed",
+                     "median episode length after the first, per seed"], rows)]
 
 
 def _extra_transfer(data: dict[str, Any]) -> list[str]:

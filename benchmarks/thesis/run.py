@@ -554,6 +554,9 @@ def summarize_experiment(exp, opts: Options, failures: list[str]) -> dict[str, A
                 entry["seeds_reaching_goal"] = int(sum(reached))
                 entry["first_goal_step"] = _first_episode_steps(run)
                 entry["num_episodes"] = [len(r) for r in run.episode_returns]
+                # How fast each seed drives to the goal once the OU first episode is over.
+                entry["median_episode_length_after_first"] = [
+                    float(np.median(lens[1:])) if len(lens) > 1 else None for lens in run.episode_lengths]
             if exp.name == "gym-protocol":
                 _gym_entry(os.path.join(exp_dir, v.key), run, meta, entry)
         if curves:
