@@ -28,11 +28,12 @@ Activation = Callable[[jax.Array], jax.Array]
 
 @jax.custom_jvp
 def elu(x: jax.Array) -> jax.Array:
-    """ELU (alpha = 1): ``x`` for ``x > 0``, ``exp(x) - 1`` otherwise; the derivative ``1`` or ``elu(x) + 1``.
+    """ELU (alpha = 1): ``x`` for ``x > 0``, ``exp(x) - 1`` otherwise; the derivative
+    ``min(elu(x), 0) + 1`` (``1`` for ``x > 0``, ``exp(x)`` otherwise).
 
     The same function as ``jax.nn.elu`` to float32 rounding, about twice as fast forward and
-    backward on CPU: ``exp`` is cheaper than ``expm1`` and the derivative reuses the output
-    instead of recomputing an exponential."""
+    backward on CPU: ``exp`` is cheaper than ``expm1``, and the derivative is a function of the
+    output alone, so the backward pass neither recomputes an exponential nor keeps the input."""
     return jnp.where(x > 0, x, jnp.exp(jnp.minimum(x, 0.0)) - 1.0)
 
 
@@ -40,7 +41,7 @@ def elu(x: jax.Array) -> jax.Array:
 def _elu_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
     y = elu(x)
-    return y, dx * jnp.where(x > 0, 1.0, y + 1.0)
+    return y, dx * (jnp.minimum(y, 0.0) + 1.0)
 
 
 ACTIVATIONS: dict[str, Activation] = {

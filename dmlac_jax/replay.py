@@ -6,11 +6,13 @@ A :class:`ReplayBuffer` is a frozen, hashable description (capacity, number of p
 ``update_priorities``. Everything is jittable, has no host round trip and works under ``vmap``
 (over seeds).
 
-Priorities live in a *wide sum tree*: ``depth`` levels of fan-out ``fanout`` (64), level ``l``
-holding ``fanout^l`` node sums and the last level the leaves ``p^alpha``. A draw descends one level
-per step, choosing among 64 children by a prefix sum computed as a tiny matmul, so sampling and
-updating a minibatch are ``depth`` (3 for 100,000 slots) vectorised gathers instead of the 17
-sequential steps of a binary tree.
+Priorities live in a *wide sum tree*: ``depth`` levels of fan-out ``fanout`` (8, the fastest of
+4-64 in ``docs/PERFORMANCE.md``), the last level holding the leaves ``p^alpha``. A draw descends one
+level per step, choosing among the ``fanout`` children by a prefix sum computed as a tiny matmul,
+so sampling and updating a minibatch are ``depth`` (6 for 100,000 slots) vectorised gathers of
+``fanout`` contiguous floats instead of the 17 sequential steps of a binary tree. The levels are only as long as the
+capacity needs (each rounded up to a multiple of ``fanout``), so the tree takes about
+``capacity * fanout / (fanout - 1)`` floats per stream.
 
 Prioritized replay (section 3.3): ``P(i) = p_i^alpha / sum_j p_j^alpha`` with ``p_i = |delta_i| + eps``;
 a new transition gets the stream's running maximum priority; importance weights
@@ -63,10 +65,10 @@ class ReplayState:
     """The buffer's contents.
 
     ``data``: a :class:`Transition` whose leaves are ``[capacity, ...]``.
-    ``tree``: one sum tree per priority stream, each a tuple of ``depth`` levels, level ``l``
-    (from 1) ``[fanout^l] f32``; node ``i`` of level ``l`` is the sum of nodes
-    ``i*fanout .. i*fanout+fanout-1`` of level ``l+1``; the last level holds the masses
-    ``p^alpha`` of slots ``0..capacity-1`` (the rest is zero padding). Separate arrays per stream
+    ``tree``: one sum tree per priority stream, each a tuple of ``depth`` levels of sizes
+    :attr:`ReplayBuffer.level_sizes` (``f32``, the root's children first); node ``i`` of a level is
+    the sum of nodes ``i*fanout .. i*fanout+fanout-1`` of the level below; the last level holds the
+    masses ``p^alpha`` of slots ``0..capacity-1`` (the rest, at every level, is zero padding). Separate arrays per stream
     and level let XLA update them in place.
     ``max_priority``: ``[num_streams] f32`` running maximum of the raw priorities ``p``.
     ``position``: ``[] i32`` next slot to write; ``size``: ``[] i32`` number of filled slots.
@@ -112,20 +114,28 @@ class ReplayBuffer:
         if int(self.fanout) < 2:
             raise ValueError(f"sum-tree fanout must be >= 2, got {self.fanout}")
 
-    fanout: int = 64
+    fanout: int = 8
+
+    @property
+    def level_sizes(self) -> tuple[int, ...]:
+        """Nodes per sum-tree level, the root's children first: the leaves are ``capacity`` rounded
+        up to a multiple of ``fanout``; each level above has one node per ``fanout`` nodes below it,
+        again rounded up to a multiple of ``fanout``, up to a first level of ``fanout`` nodes."""
+        f = self.fanout
+        sizes = [-(-int(self.capacity) // f) * f]
+        while sizes[0] > f:
+            sizes.insert(0, -(-sizes[0] // (f * f)) * f)
+        return tuple(sizes)
 
     @property
     def depth(self) -> int:
         """Levels of the sum tree: the smallest ``D >= 1`` with ``fanout^D >= capacity``."""
-        d = 1
-        while self.fanout ** d < self.capacity:
-            d += 1
-        return d
+        return len(self.level_sizes)
 
     @property
     def tree_capacity(self) -> int:
-        """Leaves of the sum tree, ``fanout^depth >= capacity``."""
-        return self.fanout ** self.depth
+        """Leaves of the sum tree: ``capacity`` rounded up to a multiple of ``fanout``."""
+        return self.level_sizes[-1]
 
     # ------------------------------------------------------------------------------ writing
 
@@ -136,8 +146,8 @@ class ReplayBuffer:
         )
         return ReplayState(
             data=data,
-            tree=tuple(tuple(jnp.zeros((self.fanout ** (level + 1),), jnp.float32)
-                             for level in range(self.depth)) for _ in range(self.num_streams)),
+            tree=tuple(tuple(jnp.zeros((size,), jnp.float32) for size in self.level_sizes)
+                       for _ in range(self.num_streams)),
             max_priority=jnp.ones((self.num_streams,), jnp.float32),
             position=jnp.zeros((), jnp.int32),
             size=jnp.zeros((), jnp.int32),

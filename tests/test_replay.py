@@ -11,6 +11,7 @@ import dataclasses
 import functools
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -18,7 +19,7 @@ from dmlac_jax.replay import ReplayBuffer, ReplayState, Sample, Transition, exam
 
 OBS, ACT = 3, 2
 EPS = 1e-3
-BUF = ReplayBuffer(capacity=10, num_streams=3, alpha=0.6, eps=EPS, fanout=4)  # 2 levels, 16 leaves: padded
+BUF = ReplayBuffer(capacity=10, num_streams=3, alpha=0.6, eps=EPS, fanout=4)  # 2 levels (4, 12): padded
 BUF_A1 = dataclasses.replace(BUF, alpha=1.0)
 UNI = ReplayBuffer(capacity=10)  # num_streams=0: plain uniform replay
 EX = example_transition(OBS, ACT)
@@ -76,10 +77,12 @@ def assert_tree_consistent(buf: ReplayBuffer, state: ReplayState) -> None:
     assert len(state.tree) == buf.num_streams
     for levels in state.tree:
         levels = [np.asarray(level) for level in levels]
-        assert [level.shape for level in levels] == [(buf.fanout ** (l + 1),) for l in range(buf.depth)]
+        assert [level.shape for level in levels] == [(n,) for n in buf.level_sizes]
         assert all(level.dtype == np.float32 for level in levels)
         for parent, child in zip(levels[:-1], levels[1:]):
-            np.testing.assert_allclose(parent, child.reshape(-1, buf.fanout).sum(axis=1), rtol=1e-6, atol=0)
+            sums = child.reshape(-1, buf.fanout).sum(axis=1)
+            np.testing.assert_allclose(parent[:len(sums)], sums, rtol=1e-6, atol=0)
+            np.testing.assert_array_equal(parent[len(sums):], 0.0)
         np.testing.assert_array_equal(levels[-1][buf.capacity:], 0.0)
         np.testing.assert_allclose(levels[0].sum(), levels[-1].astype(np.float64).sum(), rtol=1e-5, atol=1e-7)
 
@@ -220,13 +223,20 @@ def test_bad_constructor_args_raise(kwargs):
         ReplayBuffer(**kwargs)
 
 
-@pytest.mark.parametrize("capacity,fanout,tree_capacity,depth",
-                         [(1, 4, 4, 1), (4, 4, 4, 1), (5, 4, 16, 2), (16, 4, 16, 2), (17, 4, 64, 3),
-                          (100_000, 64, 262_144, 3)])
-def test_tree_capacity(capacity, fanout, tree_capacity, depth):
+@pytest.mark.parametrize("capacity,fanout,level_sizes",
+                         [(1, 4, (4,)), (4, 4, (4,)), (5, 4, (4, 8)), (16, 4, (4, 16)), (17, 4, (4, 8, 20)),
+                          (65, 4, (4, 8, 20, 68)), (100_000, 16, (16, 32, 400, 6_256, 100_000)),
+                          (100_000, 64, (64, 1_600, 100_032))])
+def test_tree_level_sizes(capacity, fanout, level_sizes):
+    """Each level is capacity-sized (rounded up to a multiple of the fanout), by hand; the depth
+    is the smallest ``D`` with ``fanout^D >= capacity``."""
     buf = ReplayBuffer(capacity=capacity, num_streams=1, fanout=fanout)
-    assert buf.tree_capacity == tree_capacity
+    assert buf.level_sizes == level_sizes
+    assert buf.tree_capacity == level_sizes[-1]
+    depth = next(d for d in range(1, 20) if fanout ** d >= capacity)
     assert buf.depth == depth
+    state = buf.init(example_transition(OBS, ACT))
+    assert [x.shape for x in state.tree[0]] == [(n,) for n in level_sizes]
 
 
 def test_buffer_is_hashable_static_description():
@@ -247,7 +257,7 @@ def test_init_empty_state():
             assert not np.any(np.asarray(leaf))
         assert len(state.tree) == 3
         for levels in state.tree:
-            assert [np.asarray(level).tolist() for level in levels] == [[0.0] * 4, [0.0] * 16]
+            assert [np.asarray(level).tolist() for level in levels] == [[0.0] * 4, [0.0] * 12]
         np.testing.assert_array_equal(np.asarray(state.max_priority), np.ones(3, np.float32))
     uni = UNI.init(EX)
     assert uni.tree == () and uni.max_priority.shape == (0,)
@@ -530,6 +540,31 @@ def test_prioritized_frequencies_follow_p_to_the_alpha(buf, other_alpha):
     assert_batch_is(s.batch, np.asarray(s.indices))
 
 
+def test_deep_ragged_tree_descent_matches_numpy_searchsorted():
+    """A 4-level tree whose levels are not powers of the fanout (capacity 65, fanout 4: levels of
+    4, 8, 20 and 68 nodes). Each stratified draw must land where a float64 inverse CDF puts it:
+    slot ``searchsorted(cumsum(p^alpha), u, 'right')`` for the draw's point ``u`` (the
+    ``(i + U_i) / B * total`` of the docstring, reproduced from the same key)."""
+    buf = ReplayBuffer(capacity=65, num_streams=1, alpha=1.0, eps=0.0, fanout=4)
+    assert buf.level_sizes == (4, 8, 20, 68)
+    rng = np.random.default_rng(5)
+    ex = example_transition(1, 1)
+    state = buf.add_batch(buf.init(ex), jax.tree.map(lambda x: jnp.zeros((65,) + x.shape, x.dtype), ex))
+    prio = rng.uniform(0.0, 2.0, 65).astype(np.float32)
+    prio[rng.random(65) < 0.2] = 0.0  # slots out of the stream are never drawn
+    state = buf.update_priorities(state, 0, jnp.arange(65), jnp.asarray(prio))
+    assert_tree_consistent(buf, state)
+    cdf = np.cumsum(prio.astype(np.float64))
+    key, batch = jax.random.PRNGKey(11), 512
+    sample = jax.jit(lambda st, k: buf.sample_prioritized(st, k, batch, 0, 0.0))(state, key)
+    u = (np.arange(batch) + np.asarray(jax.random.uniform(key, (batch,)), np.float64)) / batch * cdf[-1]
+    expected = np.searchsorted(cdf, u, side="right")
+    clear = np.min(np.abs(u[:, None] - cdf[None, :]), axis=1) > 1e-4 * cdf[-1]  # away from f32 ties
+    assert clear.mean() > 0.9
+    np.testing.assert_array_equal(np.asarray(sample.indices)[clear], expected[clear])
+    assert np.all(prio[np.asarray(sample.indices)] > 0)
+
+
 @pytest.mark.parametrize("beta", [0.0, 0.4, 1.0])
 def test_importance_weights(beta):
     state = filled_state(BUF, 7)  # N = size = 7 (not the capacity)
@@ -728,7 +763,7 @@ def _at(tree, b):
 def test_jit_and_vmap_over_three_buffers_match_per_buffer_results():
     n = 3
     states = jax.vmap(lambda _: BUF.init(EX))(np.arange(n))  # vmap (no jit) of init
-    assert states.data.obs.shape == (n, 10, OBS) and np.asarray(states.tree[2][-1]).shape == (n, 16)
+    assert states.data.obs.shape == (n, 10, OBS) and np.asarray(states.tree[2][-1]).shape == (n, 12)
     jax.tree.map(np.testing.assert_array_equal, _at(states, 1), BUF.init(EX))
     # Give the buffers different histories (different fill levels and priorities).
     first = jax.tree.map(lambda *x: np.stack(x), *[make_batch(range(10 * b, 10 * b + 7)) for b in range(n)])
