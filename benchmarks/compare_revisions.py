@@ -30,6 +30,10 @@ assert os.path.realpath(dmlac_jax.config.__file__).startswith(os.path.realpath(o
 from dmlac_jax.config import Config
 from dmlac_jax.agents import make_agent
 from dmlac_jax.replay import Transition, example_transition
+try:
+    from dmlac_jax.train import compiler_options as options
+except ImportError:  # revisions from before per-program compiler options
+    options = lambda config: None
 
 seeds_list = [int(s) for s in sys.argv[1].split(",")]
 variants = {"dmlac1": dict(algo="dmlac"), "dmlac5": dict(algo="dmlac", n_step=5, lam=0.5), "ddpg": dict(algo="ddpg")}
@@ -48,7 +52,8 @@ for name, kw in variants.items():
         copy = jax.jit(lambda t: jax.tree.map(lambda x: x + 0, t))  # distinct buffers, safe to donate
         state = copy(jax.vmap(agent.init)(keys))
         replays = copy(jax.tree.map(lambda x: jnp.stack([x] * seeds), replay))
-        update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1))
+        update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1)).lower(state, replays, keys)
+        update = update.compile(compiler_options=options(agent.config))  # as that revision's train() does
         state, replays, m = update(state, replays, keys)
         jax.block_until_ready(m)
         times = []

@@ -297,7 +297,11 @@ def _worker_rejax(spec: dict[str, Any]) -> dict[str, Any]:
     init_s = time.perf_counter() - t
     buffer_cls = type(ts.replay_buffer)
     t = time.perf_counter()
-    compiled = train_fn.lower(ts).compile()
+    # Compiled with the XLA options our train() compiles its loop with, so both sides get the same compiler.
+    from dmlac_jax import Config
+    from dmlac_jax.train import compiler_options
+
+    compiled = train_fn.lower(ts).compile(compiler_options=compiler_options(Config()))
     compile_s = time.perf_counter() - t
 
     def counts(ts):

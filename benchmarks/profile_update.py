@@ -4,6 +4,7 @@ seed-vmapped ``agent.update`` (U updates) at the thesis sizes, summed per kernel
 
     python benchmarks/profile_update.py                       # DMLAC n=1, 5 seeds, B=256, prioritized
     python benchmarks/profile_update.py --algo dmlac5 --seeds 1 --batch-size 64 --replay uniform
+    python benchmarks/profile_update.py --kernels 30     # also the 30 slowest kernels, with their HLO
 
 Kernel families are the XLA CPU thunk names without their numeric suffix (``ynn_fusion`` =
 YNNPACK-fused matmuls, ``dot`` = plain matmul kernels, ``*exponential*`` fusions = ELU, ...); the
@@ -33,8 +34,9 @@ def family(name: str) -> str:
     return re.sub(r"[._]\d+$", "", name)
 
 
-def kernel_times(trace_dir: str) -> tuple[collections.Counter, collections.Counter]:
-    """Total microseconds and counts per kernel family in the trace written to ``trace_dir``."""
+def kernel_times(trace_dir: str, by=family) -> tuple[collections.Counter, collections.Counter]:
+    """Total microseconds and counts per kernel family (``by``: the name's grouping; ``str`` for
+    single kernels) in the trace written to ``trace_dir``."""
     files = glob.glob(os.path.join(trace_dir, "**", "*.trace.json.gz"), recursive=True)
     if not files:
         raise RuntimeError(f"no profiler trace under {trace_dir}")
@@ -44,8 +46,8 @@ def kernel_times(trace_dir: str) -> tuple[collections.Counter, collections.Count
         name = e.get("name", "")
         if e.get("ph") != "X" or " " in name or name.startswith(_HOST_EVENTS):
             continue
-        total[family(name)] += e["dur"]
-        count[family(name)] += 1
+        total[by(name)] += e["dur"]
+        count[by(name)] += 1
     return total, count
 
 
@@ -57,12 +59,15 @@ def main(argv=None) -> int:
     ap.add_argument("--replay", choices=("prioritized", "uniform"), default="prioritized")
     ap.add_argument("--calls", type=int, default=3, help="profiled calls of the U-update function")
     ap.add_argument("--top", type=int, default=16)
+    ap.add_argument("--kernels", type=int, default=0,
+                    help="also list this many single kernels, slowest first, with their HLO output shape and op")
     args = ap.parse_args(argv)
 
     import jax
     import jax.numpy as jnp
 
     from dmlac_jax.agents import make_agent
+    from dmlac_jax.train import compiler_options
 
     config = C.thesis_config(args.algo, batch_size=args.batch_size, replay=args.replay)
     agent = make_agent(config, 3, [-2.0], [2.0])
@@ -70,7 +75,8 @@ def main(argv=None) -> int:
     replay = C.filled_replay(agent)
     replays = jax.tree.map(lambda x: jnp.stack([x] * args.seeds), replay)
     keys = jax.random.split(jax.random.PRNGKey(1), args.seeds)
-    update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1)).lower(states, replays, keys).compile()
+    update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1)).lower(states, replays, keys).compile(
+        compiler_options=compiler_options(config))  # as train() compiles its loop
     for _ in range(2):  # warm-up
         states, replays, metrics = update(states, replays, keys)
     jax.block_until_ready(metrics)
@@ -80,13 +86,29 @@ def main(argv=None) -> int:
                 states, replays, metrics = update(states, replays, keys)
             jax.block_until_ready(metrics)
         total, count = kernel_times(d)
+        single, _ = kernel_times(d, by=str) if args.kernels else (None, None)
     n = args.calls * config.updates_per_step
     whole = sum(total.values())
     print(f"{args.algo}, {args.seeds} seed(s), B={args.batch_size}, {args.replay} replay: kernels of one "
           f"(vmapped) update, {whole / n / 1e3:.2f} ms in the trace")
     rows = [[k, f"{t / n:.1f}", f"{count[k] / n:.1f}", f"{t / whole:.1%}"] for k, t in total.most_common(args.top)]
     print(C.format_table(["kernel family", "us/update", "kernels/update", "share"], rows))
+    if args.kernels:
+        hlo = hlo_instructions(update.as_text())
+        rows = [[k, f"{t / n:.1f}", f"{t / whole:.1%}", *hlo.get(k, ("?", "?"))]
+                for k, t in single.most_common(args.kernels)]
+        print(C.format_table(["kernel", "us/update", "share", "output", "HLO op (operands)"], rows))
     return 0
+
+
+def hlo_instructions(hlo_text: str) -> dict[str, tuple[str, str]]:
+    """``name -> (output type, op and its operands)`` of every instruction in an optimised HLO text."""
+    out = {}
+    for line in hlo_text.splitlines():
+        m = re.match(r"\s*(?:ROOT )?%(\S+) = (\S+) (\w[\w-]*)\(([^)]*)\)", line)
+        if m:
+            out[m.group(1)] = (m.group(2), f"{m.group(3)}({m.group(4)[:80]})")
+    return out
 
 
 if __name__ == "__main__":

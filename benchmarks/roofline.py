@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """How close one DMLAC / DDPG update comes to this machine's dense-matmul speed.
 
-    python benchmarks/roofline.py                        # thesis sizes, all parts
-    python benchmarks/roofline.py --json results/roofline.json
+    python benchmarks/roofline.py                        # thesis sizes, all parts, one seed
+    python benchmarks/roofline.py --seeds 5 --json results/roofline.json   # 5 vmapped seeds
     python benchmarks/roofline.py --variants dmlac1 --calls 3 --set batch_size=32 \
         --set 'policy_hidden=[32,32]' --set 'value_hidden=[32,32]' --set embed_dim=32 \
         --set 'sa_hidden=[32]' --set replay_capacity=1000     # a tiny smoke run
@@ -11,12 +11,14 @@ Parts:
 (a) the analytic FLOPs of one update per term (``flops.update_flops``) and a cross-check against
     XLA: ``cost_analysis()["flops"]`` of ``jax.jit(agent.update)`` and a trip-count-aware count of
     the ``dot`` instructions in the optimised HLO (``flops.hlo_stats``);
-(b) the matmul rate this machine reaches on exactly the matrix products of one update (all of them
-    in one jitted call; per distinct shape; a 1024^3 matmul for reference);
-(c) the measured time of ``jax.jit(agent.update)`` (U updates, one seed, a filled 100,000 replay,
-    buffers donated as in training) and what it implies: achieved GFLOP/s, the roofline fraction,
-    and the thesis' 5-seed Pendulum protocol; plus variants (uniform vs prioritized replay, n_step 1
-    vs 5), a replay-only (sum-tree) micro-benchmark and a trip-weighted HLO op count.
+(b) the matmul rate this machine reaches on exactly the matrix products of one update: every
+    distinct shape timed alone on operands that stay in cache (batched over seeds, as ``vmap``
+    makes it), summed over the update's products; a 1024^3 matmul for reference;
+(c) the measured time of ``jax.jit(agent.update)`` (U updates, ``--seeds`` vmapped seeds, a filled
+    100,000 replay, buffers donated as in training), timed interleaved with (b), and what it
+    implies: achieved GFLOP/s, the roofline fraction, and the thesis' 5-seed Pendulum protocol;
+    plus variants (uniform vs prioritized replay, n_step 1 vs 5), a replay-only (sum-tree)
+    micro-benchmark and a trip-weighted HLO op count.
 """
 
 from __future__ import annotations
@@ -74,58 +76,63 @@ def _rand(key, shape):
     return jax.random.normal(key, shape, jax.numpy.float32)
 
 
-def time_matmul_set(records, calls: int, inner: int = 10, seed: int = 0) -> dict[str, Any]:
-    """All ``records`` (each ``count`` times, every instance on its own operands, so none is CSE'd)
-    ``inner`` times inside ONE jitted call (a ``fori_loop``, so the per-call dispatch of ~100
-    arguments is amortised as it is for U fused updates); median over ``calls`` of the time per set.
-
-    Each pass adds a scalar read from the previous pass's outputs to the left operands, so the
-    products are loop-variant (not hoisted) but independent of each other within a pass (XLA may
-    run them concurrently, as it may run independent parts of the update)."""
-    import jax
-    import jax.numpy as jnp
-
-    shapes = [(r.m, r.k, r.n) for r in records for _ in range(r.count)]
-    keys = jax.random.split(jax.random.PRNGKey(seed), 2 * len(shapes))
-    lhs = [_rand(keys[2 * i], (m, k)) for i, (m, k, n) in enumerate(shapes)]
-    rhs = [_rand(keys[2 * i + 1], (k, n)) for i, (m, k, n) in enumerate(shapes)]
-
-    @jax.jit
-    def f(a, b):
-        def body(_, outs):
-            s = 1e-30 * sum(o[0, 0] for o in outs)
-            return [jnp.dot(x + s, y) for x, y in zip(a, b)]
-
-        init = [jnp.zeros((m, n), jnp.float32) for m, k, n in shapes]
-        return jax.lax.fori_loop(0, inner, body, init)
-
-    run = lambda: jax.block_until_ready(f(lhs, rhs))  # noqa: E731
-    times = [t / inner for t in C.time_calls(run, calls, warmup=2)]
-    flops = sum(2 * m * k * n for m, k, n in shapes)
-    t = C.median(times)
-    return {"matmuls": len(shapes), "flops": flops, "inner": inner, "times_s": times, "median_s": t,
-            "gflops": flops / t / 1e9}
-
-
-def time_shape_sequential(m: int, k: int, n: int, calls: int, instances: int = 16) -> dict[str, Any]:
-    """One ``[m, k] x [k, n]`` product run ``instances`` times one after another (a ``fori_loop``
-    over distinct operands), median over ``calls``: the rate of that shape alone."""
+def hot_product_fn(m: int, k: int, n: int, seeds: int = 1, reps: int = 20):
+    """A blocking callable that runs ``reps`` times one ``[m, k] x [k, n]`` product (batched
+    ``[seeds, m, k] x [seeds, k, n]``, as ``vmap`` over seeds makes it, when ``seeds > 1``) on the
+    same operands, which stay in cache: the fastest this machine computes that shape. An
+    ``optimization_barrier`` on the operands in every iteration keeps XLA from hoisting the
+    loop-invariant product out of the loop."""
     import jax
     import jax.numpy as jnp
 
     ka, kb = jax.random.split(jax.random.PRNGKey(m * 7919 + k * 31 + n))
-    a, b = _rand(ka, (instances, m, k)), _rand(kb, (instances, k, n))
+    a, b = _rand(ka, (seeds, m, k)), _rand(kb, (seeds, k, n))
 
     @jax.jit
     def f(a, b):
-        def body(i, out):
-            return jax.lax.dynamic_update_index_in_dim(out, jnp.dot(a[i], b[i]), i, 0)
+        def body(_, state):
+            a, b, _ = state
+            a, b = jax.lax.optimization_barrier((a, b))
+            return a, b, jnp.einsum("smk,skn->smn", a, b)
 
-        return jax.lax.fori_loop(0, instances, body, jnp.zeros((instances, m, n), jnp.float32))
+        return jax.lax.fori_loop(0, reps, body, (a, b, jnp.zeros((seeds, m, n), jnp.float32)))[2]
 
-    times = C.time_calls(lambda: jax.block_until_ready(f(a, b)), calls, warmup=2)
-    t = C.median(times) / instances
-    return {"m": m, "k": k, "n": n, "seconds_per_matmul": t, "gflops": 2 * m * k * n / t / 1e9}
+    run = lambda: jax.block_until_ready(f(a, b))  # noqa: E731
+    run()  # compile
+    return run
+
+
+class SameShapesRoofline:
+    """The matrix products of one update (``flops.matmuls``), grouped by shape; :meth:`sample`
+    times every shape once (:func:`hot_product_fn`), :meth:`summary` sums the medians over the
+    update: the time one update's products take at the best rate this machine reaches on them."""
+
+    def __init__(self, records, seeds: int = 1, reps: int = 20):
+        counts: Counter = Counter()
+        for r in records:
+            counts[(r.m, r.k, r.n)] += r.count
+        self.seeds, self.reps = seeds, reps
+        self.shapes = sorted(counts.items(), key=lambda kv: -kv[0][0] * kv[0][1] * kv[0][2] * kv[1])
+        self.runs = [hot_product_fn(m, k, n, seeds, reps) for (m, k, n), _ in self.shapes]
+        self.times: list[list[float]] = [[] for _ in self.shapes]
+
+    def sample(self) -> None:
+        for run, times in zip(self.runs, self.times):
+            t = time.perf_counter()
+            run()
+            times.append((time.perf_counter() - t) / self.reps / self.seeds)
+
+    def summary(self) -> dict[str, Any]:
+        per_shape, total_s, flops = [], 0.0, 0
+        for ((m, k, n), count), times in zip(self.shapes, self.times):
+            t = C.median(times)
+            per_shape.append({"m": m, "k": k, "n": n, "count_per_update": count, "seconds_per_matmul": t,
+                              "gflops": 2 * m * k * n / t / 1e9})
+            total_s += count * t
+            flops += count * 2 * m * k * n
+        return {"seeds": self.seeds, "matmuls": sum(c for _, c in self.shapes), "flops": flops,
+                "median_s": total_s, "gflops": flops / total_s / 1e9, "samples": len(self.times[0]),
+                "per_shape": per_shape}
 
 
 def reference_matmul(calls: int, size: int = 1024) -> dict[str, Any]:
@@ -140,70 +147,72 @@ def reference_matmul(calls: int, size: int = 1024) -> dict[str, Any]:
     return {"size": size, "median_s": t, "gflops": 2 * size ** 3 / t / 1e9, "times_s": times}
 
 
-def matmul_rates(config, obs_dim: int, action_dim: int, calls: int, per_shape: bool) -> dict[str, Any]:
-    records = matmuls(config, obs_dim, action_dim)
-    out = {"all": time_matmul_set(records, calls),
-           "forward_only": time_matmul_set([r for r in records if r.kind == "fwd"], calls)}
-    if per_shape:
-        counts: Counter = Counter()
-        for r in records:
-            counts[(r.m, r.k, r.n)] += r.count
-        shapes = []
-        for (m, k, n), c in sorted(counts.items(), key=lambda kv: -2 * kv[0][0] * kv[0][1] * kv[0][2] * kv[1]):
-            s = time_shape_sequential(m, k, n, max(3, calls // 2))
-            s["count_per_update"] = c
-            shapes.append(s)
-        out["per_shape"] = shapes
-        # One update's matmuls run one after another at their own shapes' rates.
-        out["sequential_estimate_s"] = sum(s["seconds_per_matmul"] * s["count_per_update"] for s in shapes)
-    return out
-
-
 # ------------------------------------------------------------------------- (c) update timing
 
 
-def build_update(config, obs_dim: int, action_dim: int):
-    """The agent, a compiled ``jax.jit(agent.update)`` (state and replay donated, as inside the
-    training scan) and its inputs: a fresh agent and a replay buffer filled to capacity."""
+def _stack(tree, seeds: int):
+    import jax
+    import jax.numpy as jnp
+
+    return jax.tree.map(lambda x: jnp.stack([x] * seeds), tree)
+
+
+def build_update(config, obs_dim: int, action_dim: int, seeds: int = 1):
+    """The agent, a compiled ``jax.jit(agent.update)`` (``jax.vmap``-ed over ``seeds`` when
+    ``seeds > 1``; state and replay donated, as inside the training scan) and its inputs: fresh
+    agents and replay buffers filled to capacity."""
     import jax
 
     from dmlac_jax.agents import make_agent
+    from dmlac_jax.train import compiler_options
 
     low = [-1.0] * action_dim
     high = [1.0] * action_dim
     if obs_dim == 3 and action_dim == 1:  # Pendulum's torque range
         low, high = [-2.0], [2.0]
     agent = make_agent(config, obs_dim, low, high)
-    state = agent.init(jax.random.PRNGKey(0))
     replay = C.filled_replay(agent)
-    key = jax.random.PRNGKey(1)
     t = time.perf_counter()
-    lowered = jax.jit(agent.update, donate_argnums=(0, 1)).lower(state, replay, key)
-    compiled = lowered.compile()
+    if seeds == 1:
+        state, key = agent.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1)
+        update = jax.jit(agent.update, donate_argnums=(0, 1))
+    else:
+        state = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), seeds))
+        replay, key = _stack(replay, seeds), jax.random.split(jax.random.PRNGKey(1), seeds)
+        update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1))
+    compiled = update.lower(state, replay, key).compile(compiler_options=compiler_options(config))
     compile_s = time.perf_counter() - t
     return agent, compiled, state, replay, compile_s
 
 
-def time_update(compiled, state, replay, calls: int) -> dict[str, Any]:
+def time_update(compiled, state, replay, calls: int, seeds: int = 1,
+                roofline: SameShapesRoofline | None = None) -> dict[str, Any]:
+    """Wall time of ``calls`` calls of the compiled U-update (after two warm-up calls). With a
+    ``roofline``, every update call is followed by one :meth:`SameShapesRoofline.sample`, so that
+    the roofline and the update are measured interleaved, in the same state of a noisy machine."""
     import jax
 
     key = jax.random.PRNGKey(2)
     times = []
     for i in range(calls + 2):  # two warm-up calls
         key, k = jax.random.split(key)
+        if seeds > 1:
+            k = jax.random.split(k, seeds)
         t = time.perf_counter()
         state, replay, metrics = compiled(state, replay, k)
         jax.block_until_ready((state, replay, metrics))
         if i >= 2:
             times.append(time.perf_counter() - t)
-    finite = all(bool(jax.numpy.isfinite(v)) for v in metrics.values())
+        if roofline is not None and i >= 2:
+            roofline.sample()
+    finite = all(bool(jax.numpy.all(jax.numpy.isfinite(v))) for v in metrics.values())
     return {"times_s": times, "median_s": C.median(times), "metrics_finite": finite}
 
 
-def time_replay_only(agent, calls: int) -> dict[str, Any]:
-    """The replay work of U updates alone: per update, each stream draws a minibatch (sum-tree
-    descent + gather) and writes back B new priorities (sum-tree refresh); uniform replay draws one
-    minibatch (DMLAC shares it) and writes nothing."""
+def time_replay_only(agent, calls: int, seeds: int = 1) -> dict[str, Any]:
+    """The replay work of U updates alone (vmapped over ``seeds``): per update, each stream draws a
+    minibatch (sum-tree descent + gather) and writes back B new priorities (sum-tree refresh);
+    uniform replay draws one minibatch (DMLAC shares it) and writes nothing."""
     import jax
     import jax.numpy as jnp
 
@@ -226,17 +235,18 @@ def time_replay_only(agent, calls: int) -> dict[str, Any]:
     def scan(replay, key):
         return jax.lax.scan(one, replay, jax.random.split(key, c.updates_per_step))
 
-    replay = C.filled_replay(agent)
-    f = jax.jit(scan, donate_argnums=(0,)).lower(replay, jax.random.PRNGKey(0)).compile()
+    replay = _stack(C.filled_replay(agent), seeds)
+    keys = lambda k: jax.random.split(k, seeds)  # noqa: E731
+    f = jax.jit(jax.vmap(scan), donate_argnums=(0,)).lower(replay, keys(jax.random.PRNGKey(0))).compile()
     key = jax.random.PRNGKey(3)
     times = []
     for i in range(calls + 2):
         key, k = jax.random.split(key)
         t = time.perf_counter()
-        replay, total = f(replay, k)
+        replay, total = f(replay, keys(k))
         jax.block_until_ready((replay, total))
         if i >= 2:
-            times.append(time.perf_counter() - t)
+            times.append((time.perf_counter() - t) / seeds)
     return {"times_s": times, "median_s": C.median(times), "streams": len(streams) if agent.prioritized else 0}
 
 
@@ -246,19 +256,20 @@ def time_replay_only(agent, calls: int) -> dict[str, Any]:
 def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_dim: int,
                     args) -> dict[str, Any]:
     config = variant_config(name, overrides)
-    u = config.updates_per_step
+    u, seeds = config.updates_per_step, args.seeds
     terms = update_flops(config, obs_dim, action_dim)
     total = sum(terms.values())
     mm = matmul_flops(config, obs_dim, action_dim)
-    agent, compiled, state, replay, compile_s = build_update(config, obs_dim, action_dim)
+    agent, compiled, state, replay, compile_s = build_update(config, obs_dim, action_dim, seeds)
     xla = xla_cost_flops(compiled)
     hs = hlo_stats(compiled.as_text())
-    timing = time_update(compiled, state, replay, args.calls)
-    per_update = timing["median_s"] / u
+    roof = None if args.skip_matmul else SameShapesRoofline(matmuls(config, obs_dim, action_dim), seeds)
+    timing = time_update(compiled, state, replay, args.calls, seeds, roof)
+    per_update = timing["median_s"] / u / seeds  # per update per seed
     out = {
-        "variant": name, "config": config.to_dict(), "obs_dim": obs_dim, "action_dim": action_dim,
-        "params": param_counts(config, obs_dim, action_dim), "terms": terms, "analytic_total": total,
-        "analytic_matmul": mm, "compile_s": compile_s,
+        "variant": name, "seeds": seeds, "config": config.to_dict(), "obs_dim": obs_dim,
+        "action_dim": action_dim, "params": param_counts(config, obs_dim, action_dim), "terms": terms,
+        "analytic_total": total, "analytic_matmul": mm, "compile_s": compile_s,
         "xla": {
             "cost_analysis_flops": xla,
             "cost_analysis_flops_div_U": xla / u,
@@ -275,23 +286,22 @@ def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_d
         "hlo_copy_bytes_per_update": hs["copy_bytes"] / u,
         "hlo_largest_copies": hs["largest_copies"],
         "while_loops": hs["while_loops"],
-        "timing": {**timing, "per_update_s": per_update, "achieved_gflops": total / per_update / 1e9},
+        "timing": {**timing, "per_update_s": per_update,
+                   "achieved_gflops": total / per_update / 1e9},
     }
     if not args.skip_replay:
-        out["replay_only"] = time_replay_only(agent, args.calls)
+        out["replay_only"] = time_replay_only(agent, args.calls, seeds)
         out["replay_only"]["per_update_s"] = out["replay_only"]["median_s"] / u
     if not args.skip_matmul:
-        rates = matmul_rates(config, obs_dim, action_dim, args.calls, per_shape=not args.no_per_shape)
+        rates = roof.summary()
         out["matmul_rates"] = rates
-        rate = mm / rates["all"]["median_s"]  # FLOP/s on this update's shapes
+        rate = mm / rates["median_s"]  # FLOP/s on this update's shapes
         out["roofline"] = {
             "same_shapes_gflops": rate / 1e9,
-            "matmul_time_per_update_s": rates["all"]["median_s"],
+            "matmul_time_per_update_s": rates["median_s"],
             "roofline_fraction": (total / per_update) / rate,
-            "matmul_share_of_update_time": rates["all"]["median_s"] / per_update,
+            "matmul_share_of_update_time": rates["median_s"] / per_update,
         }
-        if "sequential_estimate_s" in rates:
-            out["roofline"]["sequential_matmul_time_per_update_s"] = rates["sequential_estimate_s"]
     return out
 
 
@@ -347,27 +357,22 @@ def report(results: list[dict[str, Any]], reference: dict[str, Any] | None) -> s
     rows = []
     for r in results:
         m = r.get("matmul_rates")
-        if not m:
-            continue
-        seq = m.get("sequential_estimate_s")
-        rows.append([r["variant"], m["all"]["matmuls"], C.fmt(m["all"]["gflops"]), C.fmt(m["forward_only"]["gflops"]),
-                     C.fmt(m["all"]["median_s"] * 1e3),
-                     C.fmt(seq * 1e3) if seq else "-",
-                     C.fmt(r["analytic_matmul"] / seq / 1e9) if seq else "-"])
+        if m:
+            rows.append([r["variant"], m["matmuls"], C.fmt(m["gflops"]), C.fmt(m["median_s"] * 1e3), m["samples"]])
     if rows:
-        lines.append(C.format_table(["variant", "matmuls", "same-shapes GF/s", "fwd-only GF/s",
-                                     "matmul ms/update", "sequential ms/update", "sequential GF/s"], rows))
-        lines.append("same-shapes: all matmuls of one update in one jitted call (independent, so XLA may overlap"
-                     "\nthem); sequential: each distinct shape timed alone in a loop, summed over the update.")
-        shown = [r for r in results if r.get("matmul_rates", {}).get("per_shape")]
-        if shown:
-            r = shown[0]
-            lines.append(f"\nper-shape rates ({r['variant']}; sorted by FLOPs per update):")
-            rows = [[f"[{s['m']},{s['k']}]x[{s['k']},{s['n']}]", s["count_per_update"],
-                     C.fmt(s["seconds_per_matmul"] * 1e6), C.fmt(s["gflops"])] for s in r["matmul_rates"]["per_shape"]]
-            lines.append(C.format_table(["shape", "per update", "us each", "GF/s"], rows))
+        lines.append(C.format_table(["variant", "matmuls", "same-shapes GF/s", "matmul ms/update", "samples"], rows))
+        lines.append("same shapes: every distinct product of one update timed alone on operands that stay in cache\n"
+                     "(the fastest this machine computes it; batched over seeds as vmap makes it), summed over\n"
+                     "the update; timed interleaved with the update (one sample after every update call).")
+        r = next(r for r in results if r.get("matmul_rates"))
+        lines.append(f"\nper-shape rates ({r['variant']}; sorted by FLOPs per update; per seed):")
+        rows = [[f"[{s['m']},{s['k']}]x[{s['k']},{s['n']}]", s["count_per_update"],
+                 C.fmt(s["seconds_per_matmul"] * 1e6), C.fmt(s["gflops"])] for s in r["matmul_rates"]["per_shape"]]
+        lines.append(C.format_table(["shape", "per update", "us each", "GF/s"], rows))
 
-    lines.append("\n--- (c) measured jax.jit(agent.update), 1 seed, filled replay, donated buffers ---")
+    seeds = results[0]["seeds"] if results else 1
+    lines.append(f"\n--- (c) measured jax.jit(agent.update), {seeds} seed(s) (times per seed), filled replay, "
+                 "donated buffers; the same-shapes matmul set timed interleaved with it ---")
     rows = []
     for r in results:
         t, rf = r["timing"], r.get("roofline", {})
@@ -418,10 +423,12 @@ def report(results: list[dict[str, Any]], reference: dict[str, Any] | None) -> s
         measured = r["timing"]["per_update_s"] * PROTOCOL_UPDATES
         roof = flops / (r["roofline"]["same_shapes_gflops"] * 1e9) if "roofline" in r else None
         peak = flops / (reference["gflops"] * 1e9) if reference else None
-        rows.append([r["variant"], C.fmt(flops / 1e12), C.fmt(measured), C.fmt(roof), C.fmt(peak)])
-    lines.append(C.format_table(["variant", "TFLOP", "measured s (1-seed rate)", "roofline s (same shapes)",
-                                 "s at 1024^3 rate"], rows))
-    lines.append("measured = updates x the 1-seed time per update (updates only: no env steps, acting or storing).")
+        rows.append([r["variant"], C.fmt(flops / 1e12), C.fmt(measured), C.fmt(roof),
+                     f"{measured / roof:.2f}x" if roof else "-", C.fmt(peak)])
+    lines.append(C.format_table(["variant", "TFLOP", f"measured s ({seeds}-seed rate)", "roofline s (same shapes)",
+                                 "measured / roofline", "s at 1024^3 rate"], rows))
+    lines.append(f"measured = updates x the {seeds}-seed time per update per seed (updates only: no env steps, "
+                 "acting or storing).")
     return "\n".join(lines)
 
 
@@ -439,15 +446,19 @@ def parse_args(argv=None):
     p.add_argument("--env", default="pendulum", choices=sorted(ENV_DIMS),
                    help="observation/action sizes to use (default: %(default)s = 3/1)")
     p.add_argument("--calls", type=int, default=20, help="timed calls per measurement (default: %(default)s)")
+    p.add_argument("--seeds", type=int, default=1,
+                   help="seeds vmapped in one update, as in training (default: %(default)s); the "
+                        "same-shapes matmuls are then batched over seeds too, and times are per seed")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a Config field (JSON values), e.g. --set batch_size=64")
     p.add_argument("--skip-matmul", action="store_true", help="skip part (b)")
-    p.add_argument("--no-per-shape", action="store_true", help="skip the per-shape matmul rates")
     p.add_argument("--skip-replay", action="store_true", help="skip the replay-only micro-benchmark")
     p.add_argument("--json", default=None, help="write all raw results here")
     args = p.parse_args(argv)
     if args.calls < 1:
         p.error("--calls must be >= 1")
+    if args.seeds < 1:
+        p.error("--seeds must be >= 1")
     return args
 
 

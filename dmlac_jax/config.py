@@ -98,6 +98,10 @@ class Config:
     num_devices: int | None = None  # devices to shard seeds over (None: as many local devices as divide num_seeds)
     chunk_size: int = 250  # environment steps per jitted chunk (progress, checkpoints, NaN checks)
     progress: bool = True
+    # XLA:CPU's preferred vector width (bits) for the compiled training loop: 512 lets LLVM use
+    # AVX-512 where the CPU has it (exp-heavy ELU kernels run faster; docs/PERFORMANCE.md), and is
+    # capped at what the CPU supports; 0 keeps XLA's default (256). Ignored on GPU/TPU.
+    cpu_vector_width: int = 512
 
     def __post_init__(self):
         for f in dataclasses.fields(self):  # numpy scalars (common in sweeps) become Python ones
@@ -219,6 +223,8 @@ def validate(c: Config) -> None:
     _require(c.warmup in WARMUPS, "warmup", c.warmup, f"must be one of {WARMUPS}")
     _require(c.num_devices is None or (is_int(c.num_devices) and c.num_devices >= 1), "num_devices",
              c.num_devices, "must be None or a positive integer")
+    _require(is_int(c.cpu_vector_width) and c.cpu_vector_width in (0, 128, 256, 512), "cpu_vector_width",
+             c.cpu_vector_width, "must be 0 (XLA's default), 128, 256 or 512")
     _require(c.epsilon_horizon is None or (is_int(c.epsilon_horizon) and c.epsilon_horizon >= 1),
              "epsilon_horizon", c.epsilon_horizon, "must be None or a positive integer")
     _require(c.time_limit in TIME_LIMITS, "time_limit", c.time_limit, f"must be one of {TIME_LIMITS}")

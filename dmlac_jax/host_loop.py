@@ -15,7 +15,7 @@ from dmlac_jax.config import Config
 from dmlac_jax.replay import Transition
 from dmlac_jax.train import (
     TrainResult, _Logs, _progress, _seed_keys, _validate_env_spec, act_step, assemble_result, build_gym_env,
-    check_eval_env, finish_chunk, init_learner, learn_step, make_components)
+    check_eval_env, compiler_options, finish_chunk, init_learner, learn_step, make_components)
 
 
 def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
@@ -57,10 +57,12 @@ def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir:
     episode_length = np.zeros(config.num_seeds, np.int64)
 
     t_compile = time.perf_counter()
-    act_c = act.lower(learners, obs, jnp.int32(0)).compile()
+    options = compiler_options(config)
+    act_c = act.lower(learners, obs, jnp.int32(0)).compile(compiler_options=options)
     example = Transition(obs, np.zeros((config.num_seeds, spec.action_dim), np.float32),
                          np.zeros(config.num_seeds, np.float32), obs, np.zeros(config.num_seeds, bool))
-    learn_c = learn.lower(learners, example, np.zeros(config.num_seeds, bool), jnp.int32(0)).compile()
+    learn_c = learn.lower(learners, example, np.zeros(config.num_seeds, bool),
+                          jnp.int32(0)).compile(compiler_options=options)
     compile_seconds = time.perf_counter() - t_compile
 
     bar = _progress(config, config.total_steps, t_done)

@@ -293,6 +293,15 @@ def _fetch(tree: Any) -> Any:
     return jax.device_get(tree)
 
 
+def compiler_options(config: Config) -> dict[str, Any] | None:
+    """XLA options the training loop's programs are compiled with (``Config.cpu_vector_width`` on
+    the CPU backend); ``None``: XLA's defaults. Per program, so the rest of the process keeps its
+    own settings."""
+    if jax.default_backend() != "cpu" or not config.cpu_vector_width:
+        return None
+    return {"xla_cpu_prefer_vector_width": config.cpu_vector_width}
+
+
 def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
                           states: LoopState, sharding: NamedSharding | None = None):
     """The compiled :func:`run_chunk` for these static pieces, state shapes and seed sharding,
@@ -308,7 +317,7 @@ def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chun
         run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,))
         t0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=None if sharding is None else
                                   NamedSharding(sharding.mesh, PartitionSpec()))
-        _COMPILED[key] = run.lower(signature, t0).compile()
+        _COMPILED[key] = run.lower(signature, t0).compile(compiler_options=compiler_options(parts.config))
     return _COMPILED[key]
 
 

@@ -168,11 +168,19 @@ def test_profile_update_groups_kernels_by_family_and_runs(capsys):
     assert profile_update.family("multiply_add_fusion") == "multiply_add_fusion"
     assert profile_update.family("copy.700") == "copy"
     assert profile_update.main(["--algo", "ddpg", "--seeds", "1", "--batch-size", "8", "--calls", "1",
-                                "--top", "5"]) == 0
+                                "--top", "5", "--kernels", "3"]) == 0
     out = capsys.readouterr().out
     assert "ddpg, 1 seed(s), B=8" in out and "kernel family" in out
-    shares = [float(line.split()[-1].rstrip("%")) for line in out.splitlines()[3:] if line.strip()]
+    families, kernels = out.split("\nkernel ", 1)
+    shares = [float(line.split()[-1].rstrip("%")) for line in families.splitlines()[3:] if line.strip()]
     assert len(shares) == 5 and all(0 < x <= 100 for x in shares) and shares == sorted(shares, reverse=True)
+    rows = [line.split() for line in kernels.splitlines()[2:] if line.strip()]
+    assert len(rows) == 3 and all(r[1].replace(".", "").isdigit() for r in rows)
+    hlo = profile_update.hlo_instructions(
+        "  %dot.3 = f32[5,256,128]{2,1,0} dot(%a, %b), lhs_contracting_dims={1}\n"
+        "  ROOT %ynn_fusion.7 = f32[8,4]{1,0} fusion(%x, %y), kind=kCustom")
+    assert hlo == {"dot.3": ("f32[5,256,128]{2,1,0}", "dot(%a, %b)"),
+                   "ynn_fusion.7": ("f32[8,4]{1,0}", "fusion(%x, %y)")}
 
 
 def test_shared_work_counts_products_and_finds_the_shared_state_branches(capsys):
@@ -185,3 +193,48 @@ def test_shared_work_counts_products_and_finds_the_shared_state_branches(capsys)
     # n = 1: the models' state branches on the start states run once for the policy loss and the
     # value targets; n = 5: the first imagined step is inside the scan, so nothing is merged.
     assert lines[0].endswith("(2 computed once for both)") and lines[1].endswith("(0 computed once for both)")
+
+
+def test_roofline_sums_every_product_of_the_update_and_times_vmapped_seeds(tmp_path, capsys):
+    """A tiny roofline run over 2 vmapped seeds: the same-shapes set holds exactly the analytic
+    products (FLOPs and count), the fraction is achieved / same-shapes rate, and the update and
+    the roofline got one sample per timed call (interleaved)."""
+    import json
+
+    import roofline
+
+    out = tmp_path / "roofline.json"
+    tiny = ["--set", "batch_size=16", "--set", "policy_hidden=[16,16]", "--set", "value_hidden=[16,16]",
+            "--set", "embed_dim=16", "--set", "sa_hidden=[16]", "--set", "replay_capacity=500"]
+    assert roofline.main(["--variants", "dmlac1", "--calls", "2", "--seeds", "2", "--skip-replay",
+                          "--json", str(out), *tiny]) == 0
+    assert "2 seed(s)" in capsys.readouterr().out
+    r = json.loads(out.read_text())["results"][0]
+    config = Config.from_dict(r["config"])
+    records = flops.matmuls(config, S, A)
+    rates = r["matmul_rates"]
+    assert rates["flops"] == r["analytic_matmul"] == flops.matmul_flops(config, S, A)
+    assert rates["matmuls"] == sum(m.count for m in records)
+    assert sum(s["count_per_update"] for s in rates["per_shape"]) == rates["matmuls"]
+    assert rates["median_s"] == pytest.approx(sum(s["count_per_update"] * s["seconds_per_matmul"]
+                                                  for s in rates["per_shape"]))
+    assert r["seeds"] == 2 and rates["samples"] == 2 and len(r["timing"]["times_s"]) == 2
+    per_update = r["timing"]["median_s"] / config.updates_per_step / 2
+    assert r["timing"]["per_update_s"] == pytest.approx(per_update)
+    achieved, roof = r["analytic_total"] / per_update, r["analytic_matmul"] / rates["median_s"]
+    assert r["roofline"]["roofline_fraction"] == pytest.approx(achieved / roof)
+
+
+def test_update_variants_swaps_the_fanout_only_and_times_every_variant(capsys):
+    import update_variants
+
+    agent = make_agent(_config("ddpg"), S, [-2.0], [2.0])
+    four = update_variants.with_fanout(agent, 4)
+    assert four.replay_buffer == agent.replay_buffer.__class__(**{**agent.replay_buffer.__dict__, "fanout": 4})
+    assert (four.config, four.obs_dim, four.action_low) == (agent.config, agent.obs_dim, agent.action_low)
+    assert update_variants.main(["--algos", "ddpg", "--fanouts", "4,8", "--seeds", "1", "--batch-size", "8",
+                                 "--rounds", "1", "--warmup", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "fanout 4 (depth 9)" in out and "fanout 8 (depth 6)" in out
+    with pytest.raises(SystemExit):
+        update_variants.main(["--fanouts", "4", "--vector-widths", "0"])

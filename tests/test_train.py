@@ -52,6 +52,18 @@ def test_same_seed_same_result(pendulum_two_seeds):
     chex.assert_trees_all_equal(again.agent, pendulum_two_seeds.agent)
 
 
+def test_cpu_vector_width_is_a_compile_option_that_keeps_the_results(pendulum_two_seeds):
+    """``cpu_vector_width`` only changes how XLA:CPU vectorises the loop: XLA's default width
+    (0) gives the same run up to float rounding (vectorised reductions may sum in another order)."""
+    from dmlac_jax.train import compiler_options
+
+    assert compiler_options(tiny()) == {"xla_cpu_prefer_vector_width": 512}
+    assert compiler_options(tiny(cpu_vector_width=0)) is None
+    default_width = train(tiny(num_seeds=2, seed=3, cpu_vector_width=0))
+    np.testing.assert_allclose(default_width.rewards, pendulum_two_seeds.rewards, rtol=1e-4, atol=1e-4)
+    chex.assert_trees_all_close(default_width.agent, pendulum_two_seeds.agent, rtol=1e-3, atol=1e-4)
+
+
 def test_resume_equals_uninterrupted(tmp_path, monkeypatch, pendulum_two_seeds):
     config = tiny(num_seeds=2, seed=3)
     real_save = ckpt.save
@@ -173,6 +185,7 @@ def test_divergence_stops_with_a_clear_error_and_keeps_last_checkpoint(tmp_path)
     (dict(critic_lr=float("nan")), "critic_lr"), (dict(policy_hidden=(0,)), "policy_hidden"), (dict(num_seeds=0), "num_seeds"),
     (dict(td_priority="signed"), "td_priority"), (dict(rescore_per_step=-1), "rescore_per_step"),
     (dict(rescore_per_step=300, replay_capacity=256, batch_size=16), "rescore_per_step"),
+    (dict(cpu_vector_width=384), "cpu_vector_width"), (dict(cpu_vector_width=True), "cpu_vector_width"),
 ])
 def test_bad_config_values_name_the_field(overrides, field):
     with pytest.raises(ValueError, match=field):

@@ -1,0 +1,130 @@
+#!/usr/bin/env python
+"""Interleaved timing, in one process, of the seed-vmapped agent update under implementation
+variants that a config does not name: the sum tree's fan-out and XLA:CPU's vector width.
+
+    python benchmarks/update_variants.py --fanouts 4,8,16,64              # DMLAC n=1 and DDPG, 5 seeds
+    python benchmarks/update_variants.py --vector-widths 0,512 --algos dmlac1,dmlac5,ddpg
+    python benchmarks/update_variants.py --fanouts 8,64 --seeds 1 --rounds 10 --json out.json
+
+Every variant of an algorithm is compiled first (``jax.jit(jax.vmap(agent.update))``, U = 10,
+thesis sizes, prioritized replay filled to capacity, state donated); then each round calls every
+variant once, in turn, so the machine's drift is spread over all of them. Reported: the median
+over rounds (after ``--warmup`` rounds) of ms per update per seed, and the ratio to the first
+variant. With ``--fanouts`` the vector width is the library's default (``Config.cpu_vector_width``);
+with ``--vector-widths`` the fan-out is the library's default (``ReplayBuffer.fanout``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from typing import Any
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import _common as C  # noqa: E402
+
+
+def with_fanout(agent, fanout: int):
+    """``agent`` whose replay buffer's sum tree has fan-out ``fanout`` (everything else equal)."""
+    cls = type(agent)
+    buffer = cls.replay_buffer.fget
+    sub = type(f"{cls.__name__}Fanout{fanout}", (cls,),
+               {"replay_buffer": property(lambda self: dataclasses.replace(buffer(self), fanout=fanout))})
+    return sub(**{f.name: getattr(agent, f.name) for f in dataclasses.fields(agent)})
+
+
+def compile_variant(agent, seeds: int, options: dict[str, Any] | None) -> list:
+    """``[compiled update, states, replays, keys]`` for ``seeds`` vmapped seeds."""
+    import jax
+    import jax.numpy as jnp
+
+    states = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), seeds))
+    replays = jax.tree.map(lambda x: jnp.stack([x] * seeds), C.filled_replay(agent))
+    keys = jax.random.split(jax.random.PRNGKey(1), seeds)
+    lowered = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1)).lower(states, replays, keys)
+    return [lowered.compile(compiler_options=options), states, replays, keys]
+
+
+def time_interleaved(variants: dict[str, list], rounds: int, warmup: int) -> dict[str, list[float]]:
+    """Seconds per call of every variant, round by round (the warm-up rounds dropped)."""
+    import jax
+
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for r in range(warmup + rounds):
+        for name, v in variants.items():
+            compiled, states, replays, keys = v
+            t = time.perf_counter()
+            states, replays, metrics = compiled(states, replays, keys)
+            jax.block_until_ready(metrics)
+            if r >= warmup:
+                times[name].append(time.perf_counter() - t)
+            v[1], v[2] = states, replays
+    return times
+
+
+def parse_list(text: str | None) -> list[int]:
+    return [int(x) for x in text.split(",") if x.strip()] if text else []
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--algos", default="dmlac1,ddpg", help="comma list of ddpg | dmlac<n> (default %(default)s)")
+    ap.add_argument("--fanouts", default=None, help="sum-tree fan-outs to compare, e.g. 4,8,16,64")
+    ap.add_argument("--vector-widths", default=None,
+                    help="Config.cpu_vector_width values to compare, e.g. 0,512 (0: XLA's default)")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--batch-size", type=int, default=256)
+    ap.add_argument("--rounds", type=int, default=30)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    fanouts, widths = parse_list(args.fanouts), parse_list(args.vector_widths)
+    if bool(fanouts) == bool(widths):
+        ap.error("give exactly one of --fanouts and --vector-widths")
+    if args.seeds < 1 or args.rounds < 1 or args.warmup < 0:
+        ap.error("--seeds and --rounds must be >= 1, --warmup >= 0")
+
+    from dmlac_jax.agents import make_agent
+    from dmlac_jax.train import compiler_options
+
+    C.disable_persistent_cache()
+    t0 = time.perf_counter()
+    results = []
+    for algo in [a.strip() for a in args.algos.split(",") if a.strip()]:
+        base = C.thesis_config(algo, batch_size=args.batch_size)
+        variants, labels = {}, {}
+        for value in fanouts or widths:
+            if fanouts:
+                config = base
+                agent = with_fanout(make_agent(config, 3, [-2.0], [2.0]), value)
+                name = f"fanout {value} (depth {agent.replay_buffer.depth})"
+            else:
+                config = base.replace(cpu_vector_width=value)
+                agent = make_agent(config, 3, [-2.0], [2.0])
+                name = f"vector width {value or 'XLA default'}"
+            print(f"... compiling {algo}, {name}", flush=True)
+            variants[name] = compile_variant(agent, args.seeds, compiler_options(config))
+            labels[name] = value
+        times = time_interleaved(variants, args.rounds, args.warmup)
+        per = {name: C.median(ts) / base.updates_per_step / args.seeds * 1e3 for name, ts in times.items()}
+        first = next(iter(per.values()))
+        rows = [[algo, name, f"{ms:.3f}", f"{ms / first:.3f}"] for name, ms in per.items()]
+        print(C.format_table(["algo", "variant", "ms/update/seed", "ratio"], rows), flush=True)
+        results.append({"algo": algo, "seeds": args.seeds, "config": base.to_dict(),
+                        "variants": [{"name": n, "value": labels[n], "ms_per_update_per_seed": per[n],
+                                      "ratio_to_first": per[n] / first,
+                                      "call_times_s": times[n]} for n in per]})
+    if args.json:
+        C.write_json(args.json, {"benchmark": "update_variants", "machine": C.machine_info(), "args": vars(args),
+                                 "command": "python benchmarks/update_variants.py " + " ".join(sys.argv[1:]),
+                                 "total_wall_s": time.perf_counter() - t0, "results": results})
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
