@@ -484,7 +484,9 @@ def notes(sizes: dict[str, Any]) -> list[str]:
         "1 seed: rejax's train unvmapped, ours a vmap over one seed.",
         "Timing: ours = run_seconds of one dmlac_jax.train() call (one chunk; includes fetching the "
         "step logs), the first call's compile_seconds as compile s; rejax = one call of the program "
-        "compiled by jax.jit(algo.train, donate).lower(state).compile() (compile s) on the previous "
+        "compiled by jax.jit(algo.train, donate).lower(state).compile(compiler_options=...) with the XLA "
+        "options our train() uses (dmlac_jax.train.compiler_options: xla_cpu_prefer_vector_width=512) "
+        "(compile s) on the previous "
         "run's state (algo.train(train_state=...)), with block_until_ready. ms/update/seed = 1000 / "
         "updates/s, amortised over everything a step does.",
     ]

@@ -3,6 +3,7 @@ computation and against XLA's own counts, the HLO parser, and the throughput hel
 ``benchmarks/`` is not a package, so it is put on ``sys.path``."""
 
 import os
+import re
 import sys
 
 import jax
@@ -171,7 +172,7 @@ def test_profile_update_groups_kernels_by_family_and_runs(capsys):
                                 "--top", "5", "--kernels", "3"]) == 0
     out = capsys.readouterr().out
     assert "ddpg, 1 seed(s), B=8" in out and "kernel family" in out
-    families, kernels = out.split("\nkernel ", 1)
+    families, kernels = re.split(r"\nkernel +us/update", out, maxsplit=1)
     shares = [float(line.split()[-1].rstrip("%")) for line in families.splitlines()[3:] if line.strip()]
     assert len(shares) == 5 and all(0 < x <= 100 for x in shares) and shares == sorted(shares, reverse=True)
     rows = [line.split() for line in kernels.splitlines()[2:] if line.strip()]
@@ -219,6 +220,8 @@ def test_roofline_sums_every_product_of_the_update_and_times_vmapped_seeds(tmp_p
     assert rates["median_s"] == pytest.approx(sum(s["count_per_update"] * s["seconds_per_matmul"]
                                                   for s in rates["per_shape"]))
     assert r["seeds"] == 2 and rates["samples"] == 2 and len(r["timing"]["times_s"]) == 2
+    # XLA's dot FLOPs of the 2-seed program are reported per seed, like everything else.
+    assert r["xla"]["hlo_network_dot_flops_per_update"] == pytest.approx(r["analytic_matmul"], rel=0.05)
     per_update = r["timing"]["median_s"] / config.updates_per_step / 2
     assert r["timing"]["per_update_s"] == pytest.approx(per_update)
     achieved, roof = r["analytic_total"] / per_update, r["analytic_matmul"] / rates["median_s"]
