@@ -91,5 +91,17 @@ def load(directory: str, config: Config, template: Any) -> tuple[Any, int, dict[
                          f"fields: {diff}. Use another directory or resume=False.")
     saved = _fill_missing(serialization.to_state_dict(template), payload["state"])
     state = serialization.from_state_dict(template, saved)
+    _check_shapes(directory, template, state)
     state = jax.tree.map(lambda t, x: np.asarray(x, dtype=np.asarray(t).dtype), template, state)
     return state, int(payload["step"]), dict(payload.get("logs") or {})
+
+
+def _check_shapes(directory: str, template: Any, state: Any) -> None:
+    """Every loaded array has its template's shape (a checkpoint from a version of the library
+    with another state layout, e.g. the sum tree's levels before fan-out 8, must not load)."""
+    for (path, t), x in zip(jax.tree_util.tree_flatten_with_path(template)[0], jax.tree.leaves(state)):
+        if np.shape(x) != np.shape(t):
+            raise ValueError(
+                f"checkpoint in {directory!r} holds {jax.tree_util.keystr(path)} with shape {np.shape(x)}, "
+                f"but this version of dmlac_jax expects {np.shape(t)} (a checkpoint written by a version "
+                f"with another state layout). Use another directory or resume=False.")

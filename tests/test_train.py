@@ -241,6 +241,27 @@ def test_checkpoint_written_before_a_state_field_existed_still_loads(tmp_path, p
     assert ckpt._fill_missing({"a": 1, "b": {"c": 2, "d": 3}}, {"b": {"c": 5}}) == {"a": 1, "b": {"c": 5, "d": 3}}
 
 
+def test_checkpoint_with_another_state_layout_is_refused_by_name(tmp_path):
+    """A checkpoint whose sum tree has the levels of the older fan-out-64 layout (1,000 slots: 64
+    and 4,096 nodes, where fan-out 8 has 8, 16, 128 and 1,000) must not load as silent garbage."""
+    from flax import serialization as ser
+
+    from dmlac_jax import load_result
+
+    config = tiny(num_seeds=2, seed=3, total_steps=40)
+    train(config, checkpoint_dir=str(tmp_path))
+    with open(ckpt.path(str(tmp_path)), "rb") as f:
+        payload = ser.msgpack_restore(f.read())
+    tree = payload["state"]["learner"]["replay"]["tree"]
+    assert [np.shape(tree["0"][k]) for k in sorted(tree["0"])] == [(2, 8), (2, 16), (2, 128), (2, 1000)]
+    for stream in tree:
+        tree[stream] = {"0": np.zeros((2, 64), np.float32), "1": np.zeros((2, 4096), np.float32)}
+    with open(ckpt.path(str(tmp_path)), "wb") as f:
+        f.write(ser.msgpack_serialize(payload))
+    with pytest.raises(ValueError, match=r"replay.*tree.*\(2, 64\).*expects \(2, 8\)"):
+        load_result(str(tmp_path))
+
+
 def test_periodic_evaluation_in_the_gymnasium_counterpart():
     r = train(tiny(total_steps=80, chunk_size=50, eval_every=40, eval_episodes=1))
     assert r.evaluations["step"].tolist() == [40, 80]
