@@ -10,9 +10,9 @@ Priorities live in a *wide sum tree*: ``depth`` levels of fan-out ``fanout`` (8,
 4-64 in ``docs/PERFORMANCE.md``), the last level holding the leaves ``p^alpha``. A draw descends one
 level per step, choosing among the ``fanout`` children by a prefix sum computed as a tiny matmul,
 so sampling and updating a minibatch are ``depth`` (6 for 100,000 slots) vectorised gathers of
-``fanout`` contiguous floats instead of the 17 sequential steps of a binary tree. The levels are only as long as the
-capacity needs (each rounded up to a multiple of ``fanout``), so the tree takes about
-``capacity * fanout / (fanout - 1)`` floats per stream.
+``fanout`` contiguous floats instead of the 17 sequential steps of a binary tree. The levels are
+only as long as the capacity needs (each rounded up to a multiple of ``fanout``), so the tree
+takes about ``capacity * fanout / (fanout - 1)`` floats per stream.
 
 Prioritized replay (section 3.3): ``P(i) = p_i^alpha / sum_j p_j^alpha`` with ``p_i = |delta_i| + eps``;
 a new transition gets the stream's running maximum priority; importance weights
@@ -68,8 +68,8 @@ class ReplayState:
     ``tree``: one sum tree per priority stream, each a tuple of ``depth`` levels of sizes
     :attr:`ReplayBuffer.level_sizes` (``f32``, the root's children first); node ``i`` of a level is
     the sum of nodes ``i*fanout .. i*fanout+fanout-1`` of the level below; the last level holds the
-    masses ``p^alpha`` of slots ``0..capacity-1`` (the rest, at every level, is zero padding). Separate arrays per stream
-    and level let XLA update them in place.
+    masses ``p^alpha`` of slots ``0..capacity-1`` (the rest, at every level, is zero padding).
+    Separate arrays per stream and level let XLA update them in place.
     ``max_priority``: ``[num_streams] f32`` running maximum of the raw priorities ``p``.
     ``position``: ``[] i32`` next slot to write; ``size``: ``[] i32`` number of filled slots.
     """

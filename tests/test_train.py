@@ -57,7 +57,8 @@ def test_cpu_vector_width_is_a_compile_option_that_keeps_the_results(pendulum_tw
     (0) gives the same run up to float rounding (vectorised reductions may sum in another order)."""
     from dmlac_jax.train import compiler_options
 
-    assert compiler_options(tiny()) == {"xla_cpu_prefer_vector_width": 512}
+    on_cpu = jax.default_backend() == "cpu"
+    assert compiler_options(tiny()) == ({"xla_cpu_prefer_vector_width": 512} if on_cpu else None)
     assert compiler_options(tiny(cpu_vector_width=0)) is None
     default_width = train(tiny(num_seeds=2, seed=3, cpu_vector_width=0))
     np.testing.assert_allclose(default_width.rewards, pendulum_two_seeds.rewards, rtol=1e-4, atol=1e-4)
