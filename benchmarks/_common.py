@@ -188,3 +188,21 @@ def filled_replay(agent, size: int | None = None, seed: int = 0):
     fill = jax.jit(lambda s, b, p: buffer.add_batch(s, b, priorities=p))
     state = buffer.init(example_transition(obs_dim, act_dim))
     return jax.block_until_ready(fill(state, batch, priorities))
+
+
+def vmapped_update(agent, seeds: int, options: dict[str, Any] | None = None):
+    """``(compiled, states, replays, keys)``: ``jax.jit(jax.vmap(agent.update))`` over ``seeds``
+    fresh agents and copies of a replay filled to capacity (:func:`filled_replay`), state and
+    replay donated as inside the training scan, compiled with the XLA ``options`` (``None``: those
+    ``train()`` compiles its loop with, ``dmlac_jax.train.compiler_options``)."""
+    import jax
+    import jax.numpy as jnp
+
+    from dmlac_jax.train import compiler_options
+
+    states = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), seeds))
+    replays = jax.tree.map(lambda x: jnp.stack([x] * seeds), filled_replay(agent))
+    keys = jax.random.split(jax.random.PRNGKey(1), seeds)
+    lowered = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1)).lower(states, replays, keys)
+    compiled = lowered.compile(compiler_options=compiler_options(agent.config) if options is None else options)
+    return compiled, states, replays, keys

@@ -64,19 +64,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import jax
-    import jax.numpy as jnp
 
     from dmlac_jax.agents import make_agent
-    from dmlac_jax.train import compiler_options
 
     config = C.thesis_config(args.algo, batch_size=args.batch_size, replay=args.replay)
     agent = make_agent(config, 3, [-2.0], [2.0])
-    states = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), args.seeds))
-    replay = C.filled_replay(agent)
-    replays = jax.tree.map(lambda x: jnp.stack([x] * args.seeds), replay)
-    keys = jax.random.split(jax.random.PRNGKey(1), args.seeds)
-    update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1)).lower(states, replays, keys).compile(
-        compiler_options=compiler_options(config))  # as train() compiles its loop
+    update, states, replays, keys = C.vmapped_update(agent, args.seeds)  # compiled as train() would
     for _ in range(2):  # warm-up
         states, replays, metrics = update(states, replays, keys)
     jax.block_until_ready(metrics)

@@ -21,7 +21,6 @@ import dataclasses
 import os
 import sys
 import time
-from typing import Any
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -35,18 +34,6 @@ def with_fanout(agent, fanout: int):
     sub = type(f"{cls.__name__}Fanout{fanout}", (cls,),
                {"replay_buffer": property(lambda self: dataclasses.replace(buffer(self), fanout=fanout))})
     return sub(**{f.name: getattr(agent, f.name) for f in dataclasses.fields(agent)})
-
-
-def compile_variant(agent, seeds: int, options: dict[str, Any] | None) -> list:
-    """``[compiled update, states, replays, keys]`` for ``seeds`` vmapped seeds."""
-    import jax
-    import jax.numpy as jnp
-
-    states = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), seeds))
-    replays = jax.tree.map(lambda x: jnp.stack([x] * seeds), C.filled_replay(agent))
-    keys = jax.random.split(jax.random.PRNGKey(1), seeds)
-    lowered = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1)).lower(states, replays, keys)
-    return [lowered.compile(compiler_options=options), states, replays, keys]
 
 
 def time_interleaved(variants: dict[str, list], rounds: int, warmup: int) -> dict[str, list[float]]:
@@ -89,7 +76,6 @@ def main(argv=None) -> int:
         ap.error("--seeds and --rounds must be >= 1, --warmup >= 0")
 
     from dmlac_jax.agents import make_agent
-    from dmlac_jax.train import compiler_options
 
     C.disable_persistent_cache()
     t0 = time.perf_counter()
@@ -107,7 +93,7 @@ def main(argv=None) -> int:
                 agent = make_agent(config, 3, [-2.0], [2.0])
                 name = f"vector width {value or 'XLA default'}"
             print(f"... compiling {algo}, {name}", flush=True)
-            variants[name] = compile_variant(agent, args.seeds, compiler_options(config))
+            variants[name] = list(C.vmapped_update(agent, args.seeds))  # compiled as train() would
             labels[name] = value
         times = time_interleaved(variants, args.rounds, args.warmup)
         per = {name: C.median(ts) / base.updates_per_step / args.seeds * 1e3 for name, ts in times.items()}
