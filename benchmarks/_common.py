@@ -190,19 +190,94 @@ def filled_replay(agent, size: int | None = None, seed: int = 0):
     return jax.block_until_ready(fill(state, batch, priorities))
 
 
-def vmapped_update(agent, seeds: int, options: dict[str, Any] | None = None):
+def devices_arg(text: str) -> str | int:
+    """``--devices``: ``auto`` or a count >= 1 (an argparse type)."""
+    import argparse
+
+    from dmlac_jax.devices import parse_cpu_devices
+
+    try:
+        return parse_cpu_devices(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def setup_devices(devices: str | int, seeds: int, host_loop: bool = False) -> int:
+    """Give this process its CPU devices before JAX starts, as ``dmlac-jax train --cpu-devices``
+    does (``dmlac_jax.devices.configure_cpu_devices``). Returns the count in force."""
+    from dmlac_jax.devices import configure_cpu_devices
+
+    return configure_cpu_devices(devices, seeds, host_loop=host_loop)
+
+
+def devices_for(devices: str | int, seeds: int) -> int:
+    """The devices ``seeds`` seeds are sharded over: ``auto`` gives ``dmlac_jax.cpu_devices_for``,
+    or as ``train()`` does, the largest count that divides ``seeds`` among the devices this process
+    has (JAX may have started with fewer); an int must divide ``seeds`` and be at most those."""
+    import jax
+
+    from dmlac_jax.devices import cpu_devices_for
+
+    have = len(jax.devices())
+    if devices == "auto":
+        n = min(cpu_devices_for(seeds), have)
+        while seeds % n:
+            n -= 1
+        return n
+    n = int(devices)
+    if seeds % n or n > have:
+        raise ValueError(f"{seeds} seeds cannot be sharded evenly over {n} devices "
+                         f"(this process has {len(jax.devices())})")
+    return n
+
+
+def seed_sharding(devices: int):
+    """A ``NamedSharding`` of the leading (seed) axis over the first ``devices`` devices, as
+    ``train()`` shards it; ``None`` for one device."""
+    if devices <= 1:
+        return None
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    return NamedSharding(Mesh(np.asarray(jax.devices()[:devices]), ("seeds",)), PartitionSpec("seeds"))
+
+
+def vmapped_update(agent, seeds: int, options: dict[str, Any] | None = None, devices: int = 1):
     """``(compiled, states, replays, keys)``: ``jax.jit(jax.vmap(agent.update))`` over ``seeds``
     fresh agents and copies of a replay filled to capacity (:func:`filled_replay`), state and
-    replay donated as inside the training scan, compiled with the XLA ``options`` (``None``: those
-    ``train()`` compiles its loop with, ``dmlac_jax.train.compiler_options``)."""
+    replay donated as inside the training scan, the seeds sharded over ``devices`` devices
+    (:func:`seed_sharding`), compiled with the XLA ``options`` (``None``: those ``train()``
+    compiles its loop with, ``dmlac_jax.train.compiler_options``)."""
     import jax
     import jax.numpy as jnp
 
     from dmlac_jax.train import compiler_options
 
+    sharding = seed_sharding(devices)
     states = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), seeds))
     replays = jax.tree.map(lambda x: jnp.stack([x] * seeds), filled_replay(agent))
     keys = jax.random.split(jax.random.PRNGKey(1), seeds)
-    lowered = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1)).lower(states, replays, keys)
+    if sharding is not None:
+        states, replays, keys = jax.device_put((states, replays, keys), sharding)
+    update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1), in_shardings=sharding,
+                     out_shardings=sharding)
+    lowered = update.lower(states, replays, keys)
     compiled = lowered.compile(compiler_options=compiler_options(agent.config) if options is None else options)
     return compiled, states, replays, keys
+
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """``--set FIELD=VALUE`` pairs as Config overrides (JSON values; lists become tuples)."""
+    out = {}
+    for item in items:
+        k, sep, v = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects key=value, got {item!r}")
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+        if isinstance(out[k], list):
+            out[k] = tuple(out[k])
+    return out

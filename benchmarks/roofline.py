@@ -2,7 +2,8 @@
 """How close one DMLAC / DDPG update comes to this machine's dense-matmul speed.
 
     python benchmarks/roofline.py                        # thesis sizes, all parts, one seed
-    python benchmarks/roofline.py --seeds 5 --json results/roofline.json   # 5 vmapped seeds
+    python benchmarks/roofline.py --seeds 5 --json results/roofline.json   # 5 seeds on 5 CPU devices
+    python benchmarks/roofline.py --seeds 5 --devices 1    # 5 seeds vmapped on one device
     python benchmarks/roofline.py --variants dmlac1 --calls 3 --set batch_size=32 \
         --set 'policy_hidden=[32,32]' --set 'value_hidden=[32,32]' --set embed_dim=32 \
         --set 'sa_hidden=[32]' --set replay_capacity=1000     # a tiny smoke run
@@ -13,9 +14,11 @@ Parts:
     the ``dot`` instructions in the optimised HLO (``flops.hlo_stats``);
 (b) the matmul rate this machine reaches on exactly the matrix products of one update: every
     distinct shape timed alone on operands that stay in cache (batched over seeds, as ``vmap``
-    makes it), summed over the update's products; a 1024^3 matmul for reference;
-(c) the measured time of ``jax.jit(agent.update)`` (U updates, ``--seeds`` vmapped seeds, a filled
-    100,000 replay, buffers donated as in training), timed interleaved with (b), and what it
+    makes it, and sharded over the same devices as the update), summed over the update's
+    products; a 1024^3 matmul for reference;
+(c) the measured time of ``jax.jit(agent.update)`` (U updates, ``--seeds`` vmapped seeds sharded
+    over ``--devices`` CPU devices as ``dmlac-jax train`` shards them (default ``cpu_devices_for(seeds)``), a
+    filled 100,000 replay, buffers donated as in training), timed interleaved with (b), and what it
     implies: achieved GFLOP/s, the roofline fraction, and the thesis' 5-seed Pendulum protocol;
     plus variants (uniform vs prioritized replay, n_step 1 vs 5), a replay-only (sum-tree)
     micro-benchmark and a trip-weighted HLO op count.
@@ -29,6 +32,7 @@ import os
 import sys
 import time
 from collections import Counter
+from functools import partial
 from typing import Any
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -76,28 +80,33 @@ def _rand(key, shape):
     return jax.random.normal(key, shape, jax.numpy.float32)
 
 
-def hot_product_fn(m: int, k: int, n: int, seeds: int = 1, reps: int = 20):
+def hot_product_fn(m: int, k: int, n: int, seeds: int = 1, reps: int = 20, devices: int = 1):
     """A blocking callable that runs ``reps`` times one ``[m, k] x [k, n]`` product (batched
-    ``[seeds, m, k] x [seeds, k, n]``, as ``vmap`` over seeds makes it, when ``seeds > 1``) on the
-    same operands, which stay in cache: the fastest this machine computes that shape. An
-    ``optimization_barrier`` on the operands in every iteration keeps XLA from hoisting the
-    loop-invariant product out of the loop."""
+    ``[seeds, m, k] x [seeds, k, n]``, as ``vmap`` over seeds makes it, when ``seeds > 1``, and
+    sharded over ``devices`` devices as the update's seeds are) on the same operands, which stay
+    in cache: the fastest this machine computes that shape. An ``optimization_barrier`` on the
+    operands in every iteration keeps XLA from hoisting the loop-invariant product out of the
+    loop."""
     import jax
     import jax.numpy as jnp
 
     ka, kb = jax.random.split(jax.random.PRNGKey(m * 7919 + k * 31 + n))
     a, b = _rand(ka, (seeds, m, k)), _rand(kb, (seeds, k, n))
+    c = jnp.zeros((seeds, m, n), jnp.float32)
+    sharding = C.seed_sharding(devices)
+    if sharding is not None:
+        a, b, c = jax.device_put((a, b, c), sharding)
 
-    @jax.jit
-    def f(a, b):
+    @partial(jax.jit, in_shardings=sharding, out_shardings=sharding)
+    def f(a, b, c):
         def body(_, state):
             a, b, _ = state
             a, b = jax.lax.optimization_barrier((a, b))
             return a, b, jnp.einsum("smk,skn->smn", a, b)
 
-        return jax.lax.fori_loop(0, reps, body, (a, b, jnp.zeros((seeds, m, n), jnp.float32)))[2]
+        return jax.lax.fori_loop(0, reps, body, (a, b, c))[2]
 
-    run = lambda: jax.block_until_ready(f(a, b))  # noqa: E731
+    run = lambda: jax.block_until_ready(f(a, b, c))  # noqa: E731
     run()  # compile
     return run
 
@@ -107,13 +116,13 @@ class SameShapesRoofline:
     times every shape once (:func:`hot_product_fn`), :meth:`summary` sums the medians over the
     update: the time one update's products take at the best rate this machine reaches on them."""
 
-    def __init__(self, records, seeds: int = 1, reps: int = 20):
+    def __init__(self, records, seeds: int = 1, reps: int = 20, devices: int = 1):
         counts: Counter = Counter()
         for r in records:
             counts[(r.m, r.k, r.n)] += r.count
-        self.seeds, self.reps = seeds, reps
+        self.seeds, self.reps, self.devices = seeds, reps, devices
         self.shapes = sorted(counts.items(), key=lambda kv: -kv[0][0] * kv[0][1] * kv[0][2] * kv[1])
-        self.runs = [hot_product_fn(m, k, n, seeds, reps) for (m, k, n), _ in self.shapes]
+        self.runs = [hot_product_fn(m, k, n, seeds, reps, devices) for (m, k, n), _ in self.shapes]
         self.times: list[list[float]] = [[] for _ in self.shapes]
 
     def sample(self) -> None:
@@ -130,7 +139,7 @@ class SameShapesRoofline:
                               "gflops": 2 * m * k * n / t / 1e9})
             total_s += count * t
             flops += count * 2 * m * k * n
-        return {"seeds": self.seeds, "matmuls": sum(c for _, c in self.shapes), "flops": flops,
+        return {"seeds": self.seeds, "devices": self.devices, "matmuls": sum(c for _, c in self.shapes), "flops": flops,
                 "median_s": total_s, "gflops": flops / total_s / 1e9, "samples": len(self.times[0]),
                 "per_shape": per_shape}
 
@@ -157,10 +166,10 @@ def _stack(tree, seeds: int):
     return jax.tree.map(lambda x: jnp.stack([x] * seeds), tree)
 
 
-def build_update(config, obs_dim: int, action_dim: int, seeds: int = 1):
+def build_update(config, obs_dim: int, action_dim: int, seeds: int = 1, devices: int = 1):
     """The agent, a compiled ``jax.jit(agent.update)`` (``jax.vmap``-ed over ``seeds`` when
-    ``seeds > 1``; state and replay donated, as inside the training scan) and its inputs: fresh
-    agents and replay buffers filled to capacity."""
+    ``seeds > 1``, sharded over ``devices``; state and replay donated, as inside the training scan)
+    and its inputs: fresh agents and replay buffers filled to capacity."""
     import jax
 
     from dmlac_jax.agents import make_agent
@@ -171,22 +180,21 @@ def build_update(config, obs_dim: int, action_dim: int, seeds: int = 1):
     if obs_dim == 3 and action_dim == 1:  # Pendulum's torque range
         low, high = [-2.0], [2.0]
     agent = make_agent(config, obs_dim, low, high)
-    replay = C.filled_replay(agent)
     t = time.perf_counter()
     if seeds == 1:
+        replay = C.filled_replay(agent)
+        t = time.perf_counter()
         state, key = agent.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1)
         update = jax.jit(agent.update, donate_argnums=(0, 1))
-    else:
-        state = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), seeds))
-        replay, key = _stack(replay, seeds), jax.random.split(jax.random.PRNGKey(1), seeds)
-        update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1))
-    compiled = update.lower(state, replay, key).compile(compiler_options=compiler_options(config))
+        compiled = update.lower(state, replay, key).compile(compiler_options=compiler_options(config))
+    else:  # the compile time then includes filling the replay (~0.1 s)
+        compiled, state, replay, key = C.vmapped_update(agent, seeds, devices=devices)
     compile_s = time.perf_counter() - t
     return agent, compiled, state, replay, compile_s
 
 
 def time_update(compiled, state, replay, calls: int, seeds: int = 1,
-                roofline: SameShapesRoofline | None = None) -> dict[str, Any]:
+                roofline: SameShapesRoofline | None = None, devices: int = 1) -> dict[str, Any]:
     """Wall time of ``calls`` calls of the compiled U-update (after two warm-up calls). With a
     ``roofline``, every update call is followed by one :meth:`SameShapesRoofline.sample`, so that
     the roofline and the update are measured interleaved, in the same state of a noisy machine."""
@@ -198,6 +206,8 @@ def time_update(compiled, state, replay, calls: int, seeds: int = 1,
         key, k = jax.random.split(key)
         if seeds > 1:
             k = jax.random.split(k, seeds)
+            if devices > 1:
+                k = jax.device_put(k, C.seed_sharding(devices))
         t = time.perf_counter()
         state, replay, metrics = compiled(state, replay, k)
         jax.block_until_ready((state, replay, metrics))
@@ -209,7 +219,7 @@ def time_update(compiled, state, replay, calls: int, seeds: int = 1,
     return {"times_s": times, "median_s": C.median(times), "metrics_finite": finite}
 
 
-def time_replay_only(agent, calls: int, seeds: int = 1) -> dict[str, Any]:
+def time_replay_only(agent, calls: int, seeds: int = 1, devices: int = 1) -> dict[str, Any]:
     """The replay work of U updates alone (vmapped over ``seeds``): per update, each stream draws a
     minibatch (sum-tree descent + gather) and writes back B new priorities (sum-tree refresh);
     uniform replay draws one minibatch (DMLAC shares it) and writes nothing."""
@@ -235,9 +245,17 @@ def time_replay_only(agent, calls: int, seeds: int = 1) -> dict[str, Any]:
     def scan(replay, key):
         return jax.lax.scan(one, replay, jax.random.split(key, c.updates_per_step))
 
+    sharding = C.seed_sharding(devices)
     replay = _stack(C.filled_replay(agent), seeds)
-    keys = lambda k: jax.random.split(k, seeds)  # noqa: E731
-    f = jax.jit(jax.vmap(scan), donate_argnums=(0,)).lower(replay, keys(jax.random.PRNGKey(0))).compile()
+    if sharding is not None:
+        replay = jax.device_put(replay, sharding)
+
+    def keys(k):
+        k = jax.random.split(k, seeds)
+        return k if sharding is None else jax.device_put(k, sharding)
+
+    f = jax.jit(jax.vmap(scan), donate_argnums=(0,), in_shardings=sharding, out_shardings=sharding)
+    f = f.lower(replay, keys(jax.random.PRNGKey(0))).compile()
     key = jax.random.PRNGKey(3)
     times = []
     for i in range(calls + 2):
@@ -260,14 +278,20 @@ def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_d
     terms = update_flops(config, obs_dim, action_dim)
     total = sum(terms.values())
     mm = matmul_flops(config, obs_dim, action_dim)
-    agent, compiled, state, replay, compile_s = build_update(config, obs_dim, action_dim, seeds)
-    xla = xla_cost_flops(compiled)
+    devices = C.devices_for(args.devices, seeds)
+    agent, compiled, state, replay, compile_s = build_update(config, obs_dim, action_dim, seeds, devices)
+    # A sharded program's HLO and cost analysis are one device's: seeds / devices seeds.
+    xla = xla_cost_flops(compiled) * devices
     hs = hlo_stats(compiled.as_text())
-    roof = None if args.skip_matmul else SameShapesRoofline(matmuls(config, obs_dim, action_dim), seeds)
-    timing = time_update(compiled, state, replay, args.calls, seeds, roof)
+    hs = {k: v * devices if k in ("dot_flops", "network_dot_flops", "dot_flops_once") else v
+          for k, v in hs.items()}
+    hs["dot_flops_by_category"] = {k: v * devices for k, v in hs["dot_flops_by_category"].items()}
+    roof = None if args.skip_matmul else SameShapesRoofline(matmuls(config, obs_dim, action_dim), seeds,
+                                                            devices=devices)
+    timing = time_update(compiled, state, replay, args.calls, seeds, roof, devices)
     per_update = timing["median_s"] / u / seeds  # per update per seed
     out = {
-        "variant": name, "seeds": seeds, "config": config.to_dict(), "obs_dim": obs_dim,
+        "variant": name, "seeds": seeds, "devices": devices, "config": config.to_dict(), "obs_dim": obs_dim,
         "action_dim": action_dim, "params": param_counts(config, obs_dim, action_dim), "terms": terms,
         "analytic_total": total, "analytic_matmul": mm, "compile_s": compile_s,
         "xla": {  # FLOPs per seed (a vmapped program computes all seeds' products)
@@ -290,7 +314,7 @@ def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_d
                    "achieved_gflops": total / per_update / 1e9},
     }
     if not args.skip_replay:
-        out["replay_only"] = time_replay_only(agent, args.calls, seeds)
+        out["replay_only"] = time_replay_only(agent, args.calls, seeds, devices)
         out["replay_only"]["per_update_s"] = out["replay_only"]["median_s"] / u
     if not args.skip_matmul:
         rates = roof.summary()
@@ -302,21 +326,6 @@ def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_d
             "roofline_fraction": (total / per_update) / rate,
             "matmul_share_of_update_time": rates["median_s"] / per_update,
         }
-    return out
-
-
-def _parse_set(items: list[str]) -> dict[str, Any]:
-    out = {}
-    for item in items:
-        k, sep, v = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set expects key=value, got {item!r}")
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-        if isinstance(out[k], list):
-            out[k] = tuple(out[k])
     return out
 
 
@@ -371,7 +380,9 @@ def report(results: list[dict[str, Any]], reference: dict[str, Any] | None) -> s
         lines.append(C.format_table(["shape", "per update", "us each", "GF/s"], rows))
 
     seeds = results[0]["seeds"] if results else 1
-    lines.append(f"\n--- (c) measured jax.jit(agent.update), {seeds} seed(s) (times per seed), filled replay, "
+    devices = results[0]["devices"] if results else 1
+    lines.append(f"\n--- (c) measured jax.jit(agent.update), {seeds} seed(s) on {devices} device(s) (times per "
+                 "seed), filled replay, "
                  "donated buffers; the same-shapes matmul set timed interleaved with it ---")
     rows = []
     for r in results:
@@ -449,6 +460,9 @@ def parse_args(argv=None):
     p.add_argument("--seeds", type=int, default=1,
                    help="seeds vmapped in one update, as in training (default: %(default)s); the "
                         "same-shapes matmuls are then batched over seeds too, and times are per seed")
+    p.add_argument("--devices", type=C.devices_arg, default="auto", metavar="auto|N",
+                   help="CPU devices to shard the seeds over, as `dmlac-jax train --cpu-devices` "
+                        "(default auto: dmlac_jax.cpu_devices_for(seeds))")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a Config field (JSON values), e.g. --set batch_size=64")
     p.add_argument("--skip-matmul", action="store_true", help="skip part (b)")
@@ -466,9 +480,10 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import jax  # noqa: F401  (after argparse, so --help is fast)
 
+    C.setup_devices(args.devices, args.seeds)  # before JAX's first computation
     C.disable_persistent_cache()
 
-    overrides = _parse_set(args.set)
+    overrides = C.parse_set(args.set)
     obs_dim, action_dim = ENV_DIMS[args.env]
     t0 = time.perf_counter()
     reference = None if args.skip_matmul else reference_matmul(args.calls)

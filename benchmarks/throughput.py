@@ -9,7 +9,9 @@ subprocess so compile time and peak memory are its own.
 
 Update sizes are the thesis' Pendulum preset for every environment (B=256, U=10, replay 100,000,
 prioritized replay, policy/value 256-128, embeddings 128) with ``learning_starts=1``, so every
-measured step runs the U updates. See benchmarks/README.md for what each column means.
+measured step runs the U updates. The seeds are sharded over CPU devices as ``dmlac-jax train``
+shards them (``--devices auto``: ``cpu_devices_for(seeds)`` for the jitted loop, one for a
+Gymnasium env). See benchmarks/README.md for what each column means.
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ def _worker_jax(spec: dict[str, Any]) -> dict[str, Any]:
     import jax.numpy as jnp
     import numpy as np
 
-    from dmlac_jax.train import _seed_keys, build_env, compiled_chunk_runner, init_loop_state, make_components
+    from dmlac_jax.train import (_seed_keys, build_env, compiled_chunk_runner, init_loop_state, make_components,
+                                 seed_sharding)
 
     steps, repeats, n = spec["steps"], spec["repeats"], spec["num_seeds"]
     config = C.thesis_config(spec["algo"], spec["env"], num_seeds=n, learning_starts=1,
@@ -63,13 +66,14 @@ def _worker_jax(spec: dict[str, Any]) -> dict[str, Any]:
     es = env.spec
     parts = make_components(config, es.obs_dim, es.action_low, es.action_high)
 
+    sharding = seed_sharding(config)  # as train() shards the seeds
     t = time.perf_counter()
-    states = jax.jit(jax.vmap(lambda k: init_loop_state(parts, env, k)))(_seed_keys(config))
+    states = jax.jit(jax.vmap(lambda k: init_loop_state(parts, env, k)), out_shardings=sharding)(_seed_keys(config))
     states = jax.block_until_ready(states)
     init_s = time.perf_counter() - t
 
     t = time.perf_counter()
-    compiled = compiled_chunk_runner(parts, env, config.total_steps, steps, states)
+    compiled = compiled_chunk_runner(parts, env, config.total_steps, steps, states, sharding)
     compile_s = time.perf_counter() - t
 
     # Untimed warm-up chunk: fills the buffer with `steps` transitions (updates from step 1 on) and
@@ -89,7 +93,7 @@ def _worker_jax(spec: dict[str, Any]) -> dict[str, Any]:
         finite &= all(bool(np.isfinite(np.asarray(v)).all()) for v in logs.metrics.values())
     med = C.median(chunk_s)
     return {
-        "mode": "jax-scan", "init_s": init_s, "compile_s": compile_s, "warmup_chunk_s": warm_s,
+        "mode": "jax-scan", "devices": 1 if sharding is None else sharding.mesh.size, "init_s": init_s, "compile_s": compile_s, "warmup_chunk_s": warm_s,
         "chunk_s": chunk_s, "median_chunk_s": med, "env_steps_per_s": steps / med,
         "obs_dim": es.obs_dim, "action_dim": es.action_dim, "every_step_updated": all_updated,
         "metrics_finite": finite, "config": config.to_dict(),
@@ -110,7 +114,7 @@ def _worker_gym(spec: dict[str, Any]) -> dict[str, Any]:
 
     finite = all(bool(np.isfinite(v[:, 1:]).all()) for v in result.metrics.values())
     return {
-        "mode": "gymnasium-host-loop", "compile_s": result.compile_seconds, "run_s": result.run_seconds,
+        "mode": "gymnasium-host-loop", "devices": result.devices, "compile_s": result.compile_seconds, "run_s": result.run_seconds,
         "train_call_s": total_s, "steps_run": result.steps_run,
         "env_steps_per_s": result.steps_run / result.run_seconds,
         # Step 0 < learning_starts = 1 does not update.
@@ -125,6 +129,7 @@ def _worker_gym(spec: dict[str, Any]) -> dict[str, Any]:
 def worker(spec: dict[str, Any]) -> dict[str, Any]:
     import jax
 
+    C.setup_devices(spec.get("devices", "auto"), spec["num_seeds"], host_loop=is_gym(spec["env"]))
     C.disable_persistent_cache()
 
     out = _worker_gym(spec) if is_gym(spec["env"]) else _worker_jax(spec)
@@ -160,14 +165,14 @@ def run_one(spec: dict[str, Any], timeout: float | None) -> dict[str, Any]:
 
 
 def table(results: list[dict[str, Any]]) -> str:
-    headers = ["algo", "env", "seeds", "steps/chunk", "compile s", "env steps/s", "seed-steps/s",
+    headers = ["algo", "env", "seeds", "devices", "steps/chunk", "compile s", "env steps/s", "seed-steps/s",
                "updates/s", "ms/update/seed", "peak RSS MiB"]
     rows = []
     for r in results:
         if "error" in r:
-            rows.append([r["algo"], r["env"], r["num_seeds"], r["steps"], "ERROR", "-", "-", "-", "-", "-"])
+            rows.append([r["algo"], r["env"], r["num_seeds"], "-", r["steps"], "ERROR", "-", "-", "-", "-", "-"])
             continue
-        rows.append([r["algo"], r["env"], r["num_seeds"], r["steps"], C.fmt(r["compile_s"]),
+        rows.append([r["algo"], r["env"], r["num_seeds"], r["devices"], r["steps"], C.fmt(r["compile_s"]),
                      C.fmt(r["env_steps_per_s"]), C.fmt(r["seed_steps_per_s"]), C.fmt(r["updates_per_s"]),
                      C.fmt(r["ms_per_update_per_seed"]), C.fmt(r["peak_rss_mib"])])
     return C.format_table(headers, rows)
@@ -190,6 +195,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="environment steps per timed chunk (default: max(3, 50 // seeds))")
     p.add_argument("--repeats", type=int, default=3, help="timed chunks (default: %(default)s)")
     p.add_argument("--replay", default="prioritized", choices=("prioritized", "uniform"))
+    p.add_argument("--devices", type=C.devices_arg, default="auto", metavar="auto|N",
+                   help="CPU devices per configuration, as `dmlac-jax train --cpu-devices` (default auto: "
+                        "cpu_devices_for(seeds); one for a Gymnasium env)")
     p.add_argument("--json", default=None, help="write all raw results here")
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per configuration")
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -216,7 +224,7 @@ def main(argv=None) -> int:
         raise SystemExit("--seeds must be positive")
 
     specs = [{"algo": a, "env": e, "num_seeds": n, "steps": args.steps or default_steps(n),
-              "repeats": args.repeats, "replay": args.replay}
+              "repeats": args.repeats, "replay": args.replay, "devices": args.devices}
              for a in algos for e in envs for n in seeds]
     results = []
     t0 = time.perf_counter()

@@ -1,13 +1,16 @@
 """dmlac-jax: DMLAC (Kuna, 2017) and DDPG as pure, jitted JAX functions.
 
 Public API: :class:`Config` (with thesis presets), :func:`train`, :func:`evaluate`,
-:class:`TrainResult`; the building blocks live in ``networks``, ``losses``, ``replay``,
+:class:`TrainResult`, :func:`use_cpu_devices` (several seeds on a CPU run fastest on
+several CPU devices); the building blocks live in ``networks``, ``losses``, ``replay``,
 ``exploration``, ``agents`` and ``envs``.
 """
 
 from dmlac_jax.config import PRESETS, Config
+from dmlac_jax.devices import cpu_devices_for, use_cpu_devices
 from dmlac_jax.evaluation import evaluate, evaluate_policy
 from dmlac_jax.train import TrainingDiverged, TrainResult, load_result, train
 
-__all__ = ["Config", "PRESETS", "TrainResult", "TrainingDiverged", "evaluate", "evaluate_policy", "load_result", "train"]
+__all__ = ["Config", "PRESETS", "TrainResult", "TrainingDiverged", "cpu_devices_for", "evaluate", "evaluate_policy", "load_result",
+           "train", "use_cpu_devices"]
 __version__ = "0.1.0"

@@ -187,6 +187,14 @@ def _fmt_num(x: float) -> str:
 
 def cmd_train(args) -> int:
     config = _config_from_args(args)
+    from dmlac_jax.devices import configure_cpu_devices, parse_cpu_devices
+    from dmlac_jax.envs import is_gymnasium_id
+
+    try:  # before JAX's first computation
+        devices = parse_cpu_devices(args.cpu_devices)
+        configure_cpu_devices(devices, config.num_seeds, host_loop=is_gymnasium_id(config.env))
+    except (ValueError, RuntimeError) as e:
+        raise ValueError(f"--cpu-devices {args.cpu_devices}: {e}") from None
     from dmlac_jax.results_io import CHECKPOINT_DIR, save_run
     from dmlac_jax.train import TrainingDiverged, train
 
@@ -212,7 +220,8 @@ def cmd_train(args) -> int:
     print(f"final cumulative reward: mean {_fmt_num(s['final_cumulative_reward_mean'])}  "
           f"min {_fmt_num(s['final_cumulative_reward_min'])}  max {_fmt_num(s['final_cumulative_reward_max'])}")
     print(f"compile {s['compile_seconds']:.1f} s, run {s['run_seconds']:.1f} s"
-          + (f", {sps:.0f} steps/s ({s['seed_steps_per_second']:.0f} seed-steps/s)" if sps else ""))
+          + (f", {sps:.0f} steps/s ({s['seed_steps_per_second']:.0f} seed-steps/s)" if sps else "")
+          + f", seeds on {s['devices']} device(s)")
     print(f"run directory: {out}")
     print(f"figure: {paths['figure']}")
     return 0
@@ -323,6 +332,10 @@ def make_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, help="run directory to write")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--no-resume", action="store_true", help="ignore a checkpoint in OUT/checkpoint")
+    t.add_argument("--cpu-devices", default="auto", metavar="auto|N",
+                   help="split a CPU backend into N XLA devices and shard the seeds over them "
+                        "(default auto: dmlac_jax.cpu_devices_for(seeds), 1 for a Gymnasium env; "
+                        "no effect on a GPU)")
     t.set_defaults(func=cmd_train)
 
     pl = sub.add_parser("plot", help="overlay the cumulative reward of run directories")

@@ -93,6 +93,7 @@ class TrainResult:
 
     evaluations: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     # with eval_every: {"step": [K], "returns": [num_seeds, K]} mean greedy return in eval_env
+    devices: int = 1  # devices the seeds were sharded over (seed_sharding)
 
     @property
     def cumulative_rewards(self) -> np.ndarray:
@@ -274,7 +275,8 @@ def seed_sharding(config: Config) -> NamedSharding | None:
     """Shard the seed axis over devices: ``config.num_devices`` (default: all devices; across hosts
     after ``jax.distributed.initialize``), reduced to the largest count that divides ``num_seeds``.
     ``None`` (no sharding) on a single device. Seeds are independent, so the partitioned program
-    has no communication inside the loop."""
+    has no communication inside the loop. On a CPU, :func:`dmlac_jax.use_cpu_devices` splits the
+    host into several devices, which runs several seeds faster than one device does."""
     devices = jax.devices()
     n = min(config.num_devices or len(devices), len(devices))
     while config.num_seeds % n:
@@ -378,6 +380,11 @@ def train(config: Config, init: TrainResult | None = None, *, checkpoint_dir: st
     state there after every chunk (atomically) and, with ``resume=True``, continue from a checkpoint
     found there. Raises ``ValueError`` for bad input before compiling and :class:`TrainingDiverged`
     when a loss or parameter becomes non-finite.
+
+    The seeds are sharded over ``jax.devices()`` (:func:`seed_sharding`). On a CPU, call
+    ``dmlac_jax.use_cpu_devices(dmlac_jax.cpu_devices_for(config.num_seeds))`` before JAX's first
+    computation, as ``dmlac-jax train`` does: on a 2-core machine 5 seeds on 5 CPU devices ran in
+    0.71x the time of one device (``docs/PERFORMANCE.md``).
     """
     if not isinstance(config, Config):
         raise ValueError(f"train() needs a dmlac_jax.Config, got {type(config).__name__}")
@@ -467,7 +474,7 @@ def _flatten_log(log: StepLog) -> dict[str, np.ndarray]:
 
 def assemble_result(config: Config, parts: Components, logs: dict[str, np.ndarray], learner: Learner,
                     compile_seconds: float, run_seconds: float, action_low, action_high,
-                    steps_run: int) -> TrainResult:
+                    steps_run: int, devices: int = 1) -> TrainResult:
     done = logs["terminated"] | logs["truncated"]
     episode_returns = [logs["episode_return"][i][done[i]].astype(float).tolist()
                        for i in range(config.num_seeds)]
@@ -485,7 +492,7 @@ def assemble_result(config: Config, parts: Components, logs: dict[str, np.ndarra
         truncated=logs["truncated"], episode_returns=episode_returns, episode_lengths=episode_lengths,
         metrics=metrics, agent=_fetch(learner.agent), state=learner,
         compile_seconds=compile_seconds, run_seconds=run_seconds, steps_run=steps_run,
-        obs_dim=parts.agent.obs_dim, evaluations=evaluations,
+        obs_dim=parts.agent.obs_dim, evaluations=evaluations, devices=devices,
         action_low=np.asarray(action_low, np.float32), action_high=np.asarray(action_high, np.float32))
 
 
@@ -583,7 +590,8 @@ def _train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str 
         if bar is not None:
             bar.close()
     return assemble_result(config, parts, logs.stacked(), states.learner, compile_seconds, run_seconds,
-                           spec.action_low, spec.action_high, steps_run=t_done - t_resumed)
+                           spec.action_low, spec.action_high, steps_run=t_done - t_resumed,
+                           devices=1 if sharding is None else sharding.mesh.size)
 
 
 def init_loop_state(parts: Components, env: JaxEnv, key: jax.Array, agent_state: Any = None) -> LoopState:

@@ -241,3 +241,28 @@ def test_update_variants_swaps_the_fanout_only_and_times_every_variant(capsys):
     assert "fanout 4 (depth 9)" in out and "fanout 8 (depth 6)" in out
     with pytest.raises(SystemExit):
         update_variants.main(["--fanouts", "4", "--vector-widths", "0"])
+
+
+def test_cpu_devices_times_each_count_in_its_own_process(tmp_path, capsys):
+    """Two worker processes (1 and 2 CPU devices, 2 seeds, a tiny DDPG): each has exactly its
+    device count, the seeds' state is sharded over all of them, and the table has both."""
+    import json
+
+    import cpu_devices
+
+    out = tmp_path / "cpu_devices.json"
+    tiny = ["--set", "batch_size=8", "--set", "policy_hidden=[8]", "--set", "value_hidden=[8]",
+            "--set", "embed_dim=8", "--set", "sa_hidden=[8]", "--set", "replay_capacity=200"]
+    assert cpu_devices.main(["--devices", "1,2", "--seeds", "2", "--algos", "ddpg", "--rounds", "1",
+                             "--warmup", "0", "--process-rounds", "1", "--json", str(out), *tiny]) == 0
+    payload = json.loads(out.read_text())
+    for d in (1, 2):
+        (run,) = payload["runs"][str(d)]
+        assert run["ddpg"]["process_devices"] == run["ddpg"]["state_devices"] == d
+        assert run["ddpg"]["ms_per_update_per_seed"] > 0
+    first, second = payload["results"]
+    assert (first["devices"], second["devices"], first["ratio_to_first"]) == (1, 2, 1.0)
+    assert second["ratio_to_first"] == pytest.approx(second["ms_per_update_per_seed"] / first["ms_per_update_per_seed"])
+    assert "ms/update/seed" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # 3 devices cannot shard 2 seeds evenly
+        cpu_devices.main(["--devices", "3", "--seeds", "2"])

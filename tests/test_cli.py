@@ -91,6 +91,10 @@ def test_parse_overrides_and_config():
     (["--set", "batch_size=big"], "batch_size"),
     (["--algo", "ppo"], "algo"),
     (["--seeds", "0"], "num_seeds"),
+    (["--cpu-devices", "0"], "--cpu-devices"),
+    (["--cpu-devices", "many"], "--cpu-devices"),
+    # JAX has started in this process with one CPU device: another count cannot be had.
+    (["--cpu-devices", "3", "--seeds", "3"], "before the first JAX computation"),
 ])
 def test_bad_train_arguments_exit_2(argv, names, tmp_path, capsys):
     assert main(["train", "--preset", "pendulum", "--out", str(tmp_path / "r"), *argv]) == 2
@@ -148,6 +152,7 @@ def test_train_writes_run_directory(run_dir, capsys):
     assert summary["final_cumulative_reward_max"] == pytest.approx(final.max())
     assert summary["num_seeds"] == SEEDS and summary["total_steps"] == STEPS
     assert summary["compile_seconds"] > 0 and summary["steps_per_second"] > 0
+    assert summary["devices"] == 1  # --cpu-devices auto keeps the devices of a started JAX
 
     with open(os.path.join(run_dir, "episodes.csv"), newline="") as f:
         header = next(csv.reader(f))

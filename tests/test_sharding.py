@@ -1,14 +1,23 @@
-"""Seeds sharded over 4 (fake CPU) devices give the results of one device."""
+"""Seeds sharded over CPU devices (``use_cpu_devices``) give the results of one device."""
 
 import os
 import subprocess
 import sys
 import textwrap
 
+import jax
+import pytest
+
+from dmlac_jax.devices import DEVICES_PER_CORE, configure_cpu_devices, cpu_devices_for, use_cpu_devices
+
 SCRIPT = textwrap.dedent("""
-    import jax, numpy as np
+    import jax, numpy as np, pytest
+    from dmlac_jax import Config, train, use_cpu_devices
+    assert use_cpu_devices(4) == 4          # before JAX's first computation
     assert len(jax.devices()) == 4, jax.devices()
-    from dmlac_jax import Config, train
+    assert use_cpu_devices(4) == 4          # the count in force: a no-op
+    with pytest.raises(RuntimeError, match="already runs with 4 CPU device"):
+        use_cpu_devices(2)
     from dmlac_jax.train import seed_sharding
     c = Config.preset("pendulum", policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,),
                       batch_size=16, updates_per_step=2, learning_starts=10, replay_capacity=500,
@@ -17,8 +26,10 @@ SCRIPT = textwrap.dedent("""
     assert seed_sharding(c.replace(num_seeds=6)).mesh.size == 3   # largest divisor of 6 that fits
     assert seed_sharding(c.replace(num_devices=1)) is None
     sharded = train(c)
+    assert sharded.devices == 4
     assert len(sharded.state.replay.size.sharding.device_set) == 4
     single = train(c.replace(num_devices=1))
+    assert single.devices == 1
     np.testing.assert_allclose(sharded.rewards, single.rewards, rtol=1e-5, atol=1e-5)
     for a, b in zip(jax.tree.leaves(sharded.agent), jax.tree.leaves(single.agent)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
@@ -27,7 +38,37 @@ SCRIPT = textwrap.dedent("""
 
 
 def test_seed_sharding_over_four_cpu_devices_matches_one_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
     out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "SHARDING-OK" in out.stdout
+
+
+@pytest.mark.parametrize("seeds, cores, devices", [
+    (1, 2, 1), (2, 2, 2), (3, 2, 3), (5, 2, 5), (10, 2, 5), (32, 2, 4), (9, 2, 9), (12, 2, 4),
+    (7, 1, 7), (6, 1, 2), (32, 16, 32), (48, 16, 48), (64, 16, 32), (5, 16, 5),
+])
+def test_cpu_devices_for_is_the_smallest_divisor_of_the_seeds_at_two_per_core(seeds, cores, devices):
+    assert DEVICES_PER_CORE == 2
+    assert cpu_devices_for(seeds, cores=cores) == devices
+
+
+def test_use_cpu_devices_rejects_bad_counts_and_late_changes(monkeypatch):
+    for bad in (0, -1, True, 2.0, "4"):
+        with pytest.raises(ValueError, match="int >= 1"):
+            use_cpu_devices(bad)
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="num_seeds"):
+            cpu_devices_for(bad)
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    have = len(jax.devices("cpu"))  # JAX has started in this process
+    assert use_cpu_devices(have) == have
+    with pytest.raises(RuntimeError, match="before the first JAX computation"):
+        use_cpu_devices(have + 1)
+    with pytest.raises(RuntimeError, match="before the first JAX computation"):
+        configure_cpu_devices(have + 1, 8)
+    assert configure_cpu_devices("auto", 8) == have  # auto keeps the devices of a started JAX
+    # A count the user set through XLA_FLAGS is kept, whatever is asked.
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_foo=1 --xla_force_host_platform_device_count=6")
+    assert use_cpu_devices(3) == 6

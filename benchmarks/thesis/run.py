@@ -751,6 +751,15 @@ def run_experiment(name: str, opts: Options) -> list[str]:
     return failures
 
 
+def _cpu_devices(text: str):
+    from dmlac_jax.devices import parse_cpu_devices
+
+    try:
+        return parse_cpu_devices(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run.py", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -767,6 +776,9 @@ def make_parser() -> argparse.ArgumentParser:
                                                      f"(default {spec.GYM_EVAL_EPISODES}, 2 with --quick)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--dry-run", action="store_true", help="print each variant's config and update count; train nothing")
+    p.add_argument("--cpu-devices", type=_cpu_devices, default="auto", metavar="auto|N",
+                   help="CPU devices to shard the seeds over (default auto: dmlac_jax.cpu_devices_for(seeds), as "
+                        "`dmlac-jax train`; docs/PERFORMANCE.md)")
     p.add_argument("--xla-cache", help="persistent XLA compilation cache directory (speeds up reruns)")
     return p
 
@@ -779,6 +791,13 @@ def main(argv: list[str] | None = None) -> int:
     variants = tuple(s.strip() for s in args.variants.split(",") if s.strip()) if args.variants else None
     if variants and args.experiment == "all":
         print("error: --variants needs a single experiment", file=sys.stderr)
+        return 2
+    from dmlac_jax.devices import configure_cpu_devices
+
+    try:  # before JAX's first computation: one CPU device per seed, as `dmlac-jax train` does
+        configure_cpu_devices(args.cpu_devices, args.seeds)
+    except RuntimeError as e:
+        print(f"error: --cpu-devices {args.cpu_devices}: {e}", file=sys.stderr)
         return 2
     if args.xla_cache:
         import jax
