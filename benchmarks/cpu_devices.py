@@ -4,11 +4,11 @@ what ``dmlac-jax train --cpu-devices`` sets), each device count in its own proce
 
     python benchmarks/cpu_devices.py --devices 1,5 --seeds 5 --algos dmlac1,dmlac5,ddpg
     python benchmarks/cpu_devices.py --devices 1,2,5,10 --seeds 10 --process-rounds 2
+    python benchmarks/cpu_devices.py --devices 1,5 --same-process    # the biased in-process comparison
 
 Why processes: a process whose CPU backend has several devices runs a one-device program slower
-than a process with one device (measured: ~1.3x for the 5-seed update, and a lone 1024^3 matmul
-or an elementwise kernel are slower too), so timing 1 against 5 devices inside one 5-device
-process flatters the split. Each worker process gets exactly its device count, compiles the
+than a process with one device does, so timing 1 against 5 devices inside one 5-device process
+flatters the split (``--same-process`` does exactly that, to show it). Each worker process gets exactly its device count, compiles the
 update as ``train()`` does (``_common.vmapped_update``: thesis sizes, U = 10, prioritized replay
 filled to capacity, state donated), and times ``--rounds`` calls after ``--warmup``; the device
 counts are alternated process by process for ``--process-rounds`` rounds, so the machine's drift
@@ -33,6 +33,8 @@ RESULT_TAG = "CPU_DEVICES_RESULT "
 
 
 def worker(spec: dict) -> dict:
+    """``{algo: {str(count): timing}}`` in a process with ``spec["devices"]`` CPU devices, the
+    seeds sharded over each of ``spec["counts"]`` (timed interleaved, call by call)."""
     import jax
 
     C.setup_devices(spec["devices"], spec["seeds"])
@@ -44,20 +46,27 @@ def worker(spec: dict) -> dict:
     for algo in spec["algos"]:
         config = C.thesis_config(algo, **spec["overrides"])
         agent = make_agent(config, 3, [-2.0], [2.0])
-        t = time.perf_counter()
-        compiled, states, replays, keys = C.vmapped_update(agent, spec["seeds"], devices=spec["devices"])
-        compile_s = time.perf_counter() - t
-        times = []
-        for i in range(spec["warmup"] + spec["rounds"]):
+        variants, compile_s = {}, {}
+        for d in spec["counts"]:
             t = time.perf_counter()
-            states, replays, metrics = compiled(states, replays, keys)
-            jax.block_until_ready(metrics)
-            if i >= spec["warmup"]:
-                times.append(time.perf_counter() - t)
-        per = C.median(times) / config.updates_per_step / spec["seeds"]
-        out[algo] = {"ms_per_update_per_seed": per * 1e3, "compile_s": compile_s, "call_times_s": times,
-                     "peak_rss_mib": C.peak_rss_mib(), "process_devices": len(jax.devices()),
-                     "state_devices": len(jax.tree.leaves(states)[0].sharding.device_set)}
+            variants[d] = list(C.vmapped_update(agent, spec["seeds"], devices=d))
+            compile_s[d] = time.perf_counter() - t
+        times = {d: [] for d in variants}
+        for i in range(spec["warmup"] + spec["rounds"]):
+            for d, v in variants.items():
+                compiled, states, replays, keys = v
+                t = time.perf_counter()
+                states, replays, metrics = compiled(states, replays, keys)
+                jax.block_until_ready(metrics)
+                if i >= spec["warmup"]:
+                    times[d].append(time.perf_counter() - t)
+                v[1], v[2] = states, replays
+        out[algo] = {
+            str(d): {"ms_per_update_per_seed": C.median(times[d]) / config.updates_per_step / spec["seeds"] * 1e3,
+                     "compile_s": compile_s[d], "call_times_s": times[d], "peak_rss_mib": C.peak_rss_mib(),
+                     "process_devices": len(jax.devices()),
+                     "state_devices": len(jax.tree.leaves(variants[d][1])[0].sharding.device_set)}
+            for d in variants}
     return out
 
 
@@ -69,7 +78,7 @@ def run_worker(spec: dict, timeout: float) -> dict:
         if line.startswith(RESULT_TAG):
             return json.loads(line[len(RESULT_TAG):])
     tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-15:])
-    raise RuntimeError(f"worker {spec['devices']} device(s) exited with {proc.returncode}:\n{tail}")
+    raise RuntimeError(f"worker with {spec['devices']} device(s) exited with {proc.returncode}:\n{tail}")
 
 
 def main(argv=None) -> int:
@@ -82,6 +91,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=15, help="timed calls per process (default %(default)s)")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--process-rounds", type=int, default=3, help="alternations of the device counts")
+    ap.add_argument("--same-process", action="store_true",
+                    help="time every count in one process with the largest count of devices, interleaved "
+                         "call by call (shows the bias of comparing inside one process)")
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per worker process")
     ap.add_argument("--json", default=None)
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -100,14 +112,16 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     runs: dict[int, list[dict]] = {d: [] for d in counts}
+    base = {"seeds": args.seeds, "algos": algos, "overrides": C.parse_set(args.set), "rounds": args.rounds,
+            "warmup": args.warmup}
     for r in range(args.process_rounds):
-        for d in counts:
-            spec = {"devices": d, "seeds": args.seeds, "algos": algos, "overrides": C.parse_set(args.set),
-                    "rounds": args.rounds, "warmup": args.warmup}
-            res = run_worker(spec, args.timeout)
-            runs[d].append(res)
-            print(f"round {r + 1}, {d} device(s): " + ", ".join(
-                f"{a} {res[a]['ms_per_update_per_seed']:.3f} ms" for a in algos), flush=True)
+        processes = [(max(counts), counts)] if args.same_process else [(d, [d]) for d in counts]
+        for devices, shard_counts in processes:
+            res = run_worker({**base, "devices": devices, "counts": shard_counts}, args.timeout)
+            for d in shard_counts:
+                runs[d].append({a: res[a][str(d)] for a in algos})
+                print(f"round {r + 1}, {d} device(s) in a {devices}-device process: " + ", ".join(
+                    f"{a} {res[a][str(d)]['ms_per_update_per_seed']:.3f} ms" for a in algos), flush=True)
     rows, results = [], []
     for a in algos:
         per = {d: C.median([x[a]["ms_per_update_per_seed"] for x in runs[d]]) for d in counts}

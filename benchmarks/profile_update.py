@@ -5,10 +5,13 @@ seed-vmapped ``agent.update`` (U updates) at the thesis sizes, summed per kernel
     python benchmarks/profile_update.py                       # DMLAC n=1, 5 seeds, B=256, prioritized
     python benchmarks/profile_update.py --algo dmlac5 --seeds 1 --batch-size 64 --replay uniform
     python benchmarks/profile_update.py --kernels 30     # also the 30 slowest kernels, with their HLO
+    python benchmarks/profile_update.py --devices 1      # the 5 seeds vmapped on one device
 
 Kernel families are the XLA CPU thunk names without their numeric suffix (``ynn_fusion`` =
 YNNPACK-fused matmuls, ``dot`` = plain matmul kernels, ``*exponential*`` fusions = ELU, ...); the
-profiler adds overhead, so read the shares, not the absolute microseconds.
+profiler adds overhead, so read the shares, not the absolute microseconds. The seeds are sharded
+over CPU devices as ``dmlac-jax train`` shards them (``--devices auto``); with several devices the
+trace's time is the sum over all devices' kernels (CPU time, not wall time).
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--batch-size", type=int, default=256)
     ap.add_argument("--replay", choices=("prioritized", "uniform"), default="prioritized")
+    ap.add_argument("--devices", type=C.devices_arg, default="auto", metavar="auto|N",
+                    help="CPU devices to shard the seeds over (default auto: dmlac_jax.cpu_devices_for(seeds))")
     ap.add_argument("--calls", type=int, default=3, help="profiled calls of the U-update function")
     ap.add_argument("--top", type=int, default=16)
     ap.add_argument("--kernels", type=int, default=0,
@@ -65,11 +70,14 @@ def main(argv=None) -> int:
 
     import jax
 
+    C.setup_devices(args.devices, args.seeds)  # before JAX's first computation
     from dmlac_jax.agents import make_agent
 
     config = C.thesis_config(args.algo, batch_size=args.batch_size, replay=args.replay)
     agent = make_agent(config, 3, [-2.0], [2.0])
-    update, states, replays, keys = C.vmapped_update(agent, args.seeds)  # compiled as train() would
+    devices = C.devices_for(args.devices, args.seeds)
+    # compiled as train() would
+    update, states, replays, keys = C.vmapped_update(agent, args.seeds, devices=devices)
     for _ in range(2):  # warm-up
         states, replays, metrics = update(states, replays, keys)
     jax.block_until_ready(metrics)
@@ -82,8 +90,8 @@ def main(argv=None) -> int:
         single, _ = kernel_times(d, by=str) if args.kernels else (None, None)
     n = args.calls * config.updates_per_step
     whole = sum(total.values())
-    print(f"{args.algo}, {args.seeds} seed(s), B={args.batch_size}, {args.replay} replay: kernels of one "
-          f"(vmapped) update, {whole / n / 1e3:.2f} ms in the trace")
+    print(f"{args.algo}, {args.seeds} seed(s) on {devices} device(s), B={args.batch_size}, {args.replay} replay: "
+          f"kernels of one (vmapped) update, {whole / n / 1e3:.2f} ms in the trace (all devices)")
     rows = [[k, f"{t / n:.1f}", f"{count[k] / n:.1f}", f"{t / whole:.1%}"] for k, t in total.most_common(args.top)]
     print(C.format_table(["kernel family", "us/update", "kernels/update", "share"], rows))
     if args.kernels:

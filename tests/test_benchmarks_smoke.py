@@ -171,7 +171,7 @@ def test_profile_update_groups_kernels_by_family_and_runs(capsys):
     assert profile_update.main(["--algo", "ddpg", "--seeds", "1", "--batch-size", "8", "--calls", "1",
                                 "--top", "5", "--kernels", "3"]) == 0
     out = capsys.readouterr().out
-    assert "ddpg, 1 seed(s), B=8" in out and "kernel family" in out
+    assert "ddpg, 1 seed(s) on 1 device(s), B=8" in out and "kernel family" in out
     families, kernels = re.split(r"\nkernel +us/update", out, maxsplit=1)
     shares = [float(line.split()[-1].rstrip("%")) for line in families.splitlines()[3:] if line.strip()]
     assert len(shares) == 5 and all(0 < x <= 100 for x in shares) and shares == sorted(shares, reverse=True)

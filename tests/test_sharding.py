@@ -1,4 +1,4 @@
-"""Seeds sharded over CPU devices (``use_cpu_devices``) give the results of one device."""
+"""Seeds sharded over CPU devices (``XLA_FLAGS`` or ``use_cpu_devices``) give the results of one device."""
 
 import os
 import subprocess
@@ -11,13 +11,17 @@ import pytest
 from dmlac_jax.devices import DEVICES_PER_CORE, configure_cpu_devices, cpu_devices_for, use_cpu_devices
 
 SCRIPT = textwrap.dedent("""
-    import jax, numpy as np, pytest
+    import os, jax, numpy as np, pytest
     from dmlac_jax import Config, train, use_cpu_devices
-    assert use_cpu_devices(4) == 4          # before JAX's first computation
+    if os.environ.get("XLA_FLAGS"):         # the user's --xla_force_host_platform_device_count=4 is kept
+        assert use_cpu_devices(2) == 4
+    else:
+        assert use_cpu_devices(4) == 4      # before JAX's first computation
     assert len(jax.devices()) == 4, jax.devices()
     assert use_cpu_devices(4) == 4          # the count in force: a no-op
-    with pytest.raises(RuntimeError, match="already runs with 4 CPU device"):
-        use_cpu_devices(2)
+    if not os.environ.get("XLA_FLAGS"):
+        with pytest.raises(RuntimeError, match="already runs with 4 CPU device"):
+            use_cpu_devices(2)
     from dmlac_jax.train import seed_sharding
     c = Config.preset("pendulum", policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,),
                       batch_size=16, updates_per_step=2, learning_starts=10, replay_capacity=500,
@@ -37,9 +41,13 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_seed_sharding_over_four_cpu_devices_matches_one_device():
+@pytest.mark.parametrize("xla_flags", ["", "--xla_force_host_platform_device_count=4"],
+                         ids=["use_cpu_devices", "XLA_FLAGS"])
+def test_seed_sharding_over_four_cpu_devices_matches_one_device(xla_flags):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"
+    if xla_flags:
+        env["XLA_FLAGS"] = xla_flags
     out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "SHARDING-OK" in out.stdout
