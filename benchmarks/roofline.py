@@ -285,7 +285,8 @@ def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_d
     hs = hlo_stats(compiled.as_text())
     hs = {k: v * devices if k in ("dot_flops", "network_dot_flops", "dot_flops_once") else v
           for k, v in hs.items()}
-    hs["dot_flops_by_category"] = {k: v * devices for k, v in hs["dot_flops_by_category"].items()}
+    for key in ("dot_flops_by_category", "dot_flops_once_by_category"):
+        hs[key] = {k: v * devices for k, v in hs[key].items()}
     roof = None if args.skip_matmul else SameShapesRoofline(matmuls(config, obs_dim, action_dim), seeds,
                                                             devices=devices)
     timing = time_update(compiled, state, replay, args.calls, seeds, roof, devices)
