@@ -80,3 +80,22 @@ def test_use_cpu_devices_rejects_bad_counts_and_late_changes(monkeypatch):
     # A count the user set through XLA_FLAGS is kept, whatever is asked.
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_foo=1 --xla_force_host_platform_device_count=6")
     assert use_cpu_devices(3) == 6
+
+
+def test_command_line_splits_the_cpu_before_jax_starts(tmp_path):
+    """``dmlac-jax train --seeds 2`` in a fresh process: ``--cpu-devices auto`` gives 2 CPU devices
+    (``cpu_devices_for(2)`` on any machine), and the run records them."""
+    import json
+
+    out = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    argv = [sys.executable, "-m", "dmlac_jax.cli", "train", "--preset", "pendulum", "--steps", "30",
+            "--seeds", "2", "--set", "learning_starts=10", "--set", "batch_size=8", "--set", "updates_per_step=1",
+            "--set", "policy_hidden=8", "--set", "value_hidden=8", "--set", "embed_dim=8", "--set", "sa_hidden=8",
+            "--set", "replay_capacity=100", "--no-progress", "--out", str(out)]
+    proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert cpu_devices_for(2) == 2
+    assert "seeds on 2 device(s)" in proc.stdout
+    assert json.loads((out / "summary.json").read_text())["devices"] == 2
