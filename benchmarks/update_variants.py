@@ -1,17 +1,21 @@
 #!/usr/bin/env python
 """Interleaved timing, in one process, of the seed-vmapped agent update under implementation
-variants that a config does not name: the sum tree's fan-out and XLA:CPU's vector width.
+variants that a config does not name: the sum tree's fan-out, XLA:CPU's vector width, and Adam
+per parameter leaf or over one flattened vector per network (``optax.flatten``).
 
     python benchmarks/update_variants.py --fanouts 4,8,16,64              # DMLAC n=1 and DDPG, 5 seeds
     python benchmarks/update_variants.py --vector-widths 0,512 --algos dmlac1,dmlac5,ddpg
     python benchmarks/update_variants.py --fanouts 8,64 --seeds 1 --rounds 10 --json out.json
+    python benchmarks/update_variants.py --optimizers per-leaf,flat --devices 5 --algos dmlac1,dmlac5,ddpg
 
 Every variant of an algorithm is compiled first (``jax.jit(jax.vmap(agent.update))``, U = 10,
 thesis sizes, prioritized replay filled to capacity, state donated); then each round calls every
 variant once, in turn, so the machine's drift is spread over all of them. Reported: the median
 over rounds (after ``--warmup`` rounds) of ms per update per seed, and the ratio to the first
-variant. With ``--fanouts`` the vector width is the library's default (``Config.cpu_vector_width``);
-with ``--vector-widths`` the fan-out is the library's default (``ReplayBuffer.fanout``).
+variant. Each sweep keeps the library's defaults for the others. ``--devices N`` gives the
+process N CPU devices and shards every variant's seeds over them (all variants then are N-device
+programs in an N-device process, so they compare fairly; ``benchmarks/cpu_devices.py`` compares
+device counts).
 """
 
 from __future__ import annotations
@@ -33,6 +37,18 @@ def with_fanout(agent, fanout: int):
     buffer = cls.replay_buffer.fget
     sub = type(f"{cls.__name__}Fanout{fanout}", (cls,),
                {"replay_buffer": property(lambda self: dataclasses.replace(buffer(self), fanout=fanout))})
+    return sub(**{f.name: getattr(agent, f.name) for f in dataclasses.fields(agent)})
+
+
+def with_flat_adam(agent):
+    """``agent`` whose optimisers run over one flattened vector per network (``optax.flatten``:
+    one fused Adam instead of one per parameter leaf; the same arithmetic, another state layout)."""
+    import optax
+
+    cls = type(agent)
+    optimizers = cls.optimizers.fget
+    sub = type(f"{cls.__name__}FlatAdam", (cls,),
+               {"optimizers": property(lambda self: {k: optax.flatten(v) for k, v in optimizers(self).items()})})
     return sub(**{f.name: getattr(agent, f.name) for f in dataclasses.fields(agent)})
 
 
@@ -63,6 +79,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fanouts", default=None, help="sum-tree fan-outs to compare, e.g. 4,8,16,64")
     ap.add_argument("--vector-widths", default=None,
                     help="Config.cpu_vector_width values to compare, e.g. 0,512 (0: XLA's default)")
+    ap.add_argument("--optimizers", default=None, help="per-leaf and/or flat (optax.flatten around each Adam)")
+    ap.add_argument("--devices", type=int, default=1, help="CPU devices to shard every variant's seeds over")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--batch-size", type=int, default=256)
     ap.add_argument("--rounds", type=int, default=30)
@@ -70,10 +88,17 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     fanouts, widths = parse_list(args.fanouts), parse_list(args.vector_widths)
-    if bool(fanouts) == bool(widths):
-        ap.error("give exactly one of --fanouts and --vector-widths")
+    optimizers = [x.strip() for x in args.optimizers.split(",") if x.strip()] if args.optimizers else []
+    if sum(map(bool, (fanouts, widths, optimizers))) != 1:
+        ap.error("give exactly one of --fanouts, --vector-widths and --optimizers")
+    if any(o not in ("per-leaf", "flat") for o in optimizers):
+        ap.error("--optimizers takes per-leaf and/or flat")
     if args.seeds < 1 or args.rounds < 1 or args.warmup < 0:
         ap.error("--seeds and --rounds must be >= 1, --warmup >= 0")
+    if args.devices < 1 or args.seeds % args.devices:
+        ap.error(f"--devices must be >= 1 and divide --seeds={args.seeds}")
+    if args.devices > 1:
+        C.setup_devices(args.devices, args.seeds)  # before JAX's first computation
 
     from dmlac_jax.agents import make_agent
 
@@ -83,24 +108,27 @@ def main(argv=None) -> int:
     for algo in [a.strip() for a in args.algos.split(",") if a.strip()]:
         base = C.thesis_config(algo, batch_size=args.batch_size)
         variants, labels = {}, {}
-        for value in fanouts or widths:
+        for value in fanouts or widths or optimizers:
             if fanouts:
-                config = base
-                agent = with_fanout(make_agent(config, 3, [-2.0], [2.0]), value)
+                agent = with_fanout(make_agent(base, 3, [-2.0], [2.0]), value)
                 name = f"fanout {value} (depth {agent.replay_buffer.depth})"
-            else:
-                config = base.replace(cpu_vector_width=value)
-                agent = make_agent(config, 3, [-2.0], [2.0])
+            elif widths:
+                agent = make_agent(base.replace(cpu_vector_width=value), 3, [-2.0], [2.0])
                 name = f"vector width {value or 'XLA default'}"
+            else:
+                agent = make_agent(base, 3, [-2.0], [2.0])
+                agent = with_flat_adam(agent) if value == "flat" else agent
+                name = f"Adam {value}"
             print(f"... compiling {algo}, {name}", flush=True)
-            variants[name] = list(C.vmapped_update(agent, args.seeds))  # compiled as train() would
+            # compiled as train() would
+            variants[name] = list(C.vmapped_update(agent, args.seeds, devices=args.devices))
             labels[name] = value
         times = time_interleaved(variants, args.rounds, args.warmup)
         per = {name: C.median(ts) / base.updates_per_step / args.seeds * 1e3 for name, ts in times.items()}
         first = next(iter(per.values()))
         rows = [[algo, name, f"{ms:.3f}", f"{ms / first:.3f}"] for name, ms in per.items()]
         print(C.format_table(["algo", "variant", "ms/update/seed", "ratio"], rows), flush=True)
-        results.append({"algo": algo, "seeds": args.seeds, "config": base.to_dict(),
+        results.append({"algo": algo, "seeds": args.seeds, "devices": args.devices, "config": base.to_dict(),
                         "variants": [{"name": n, "value": labels[n], "ms_per_update_per_seed": per[n],
                                       "ratio_to_first": per[n] / first,
                                       "call_times_s": times[n]} for n in per]})

@@ -8,6 +8,7 @@ import sys
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
@@ -241,6 +242,29 @@ def test_update_variants_swaps_the_fanout_only_and_times_every_variant(capsys):
     assert "fanout 4 (depth 9)" in out and "fanout 8 (depth 6)" in out
     with pytest.raises(SystemExit):
         update_variants.main(["--fanouts", "4", "--vector-widths", "0"])
+
+
+def test_update_variants_flat_adam_is_the_same_step_over_one_vector(capsys):
+    """``with_flat_adam`` swaps only the optimisers (one flattened Adam per network): one gradient
+    step from the same state gives the same parameters to float rounding; the sweep runs."""
+    import update_variants
+
+    config = _config("ddpg")
+    agent = make_agent(config, S, [-2.0], [2.0])
+    flat = update_variants.with_flat_adam(agent)
+    assert (flat.config, flat.obs_dim) == (agent.config, agent.obs_dim)
+    replay = _common.filled_replay(agent, 64)
+    key = jax.random.PRNGKey(3)
+    a, _, _ = jax.jit(agent.update_once)(agent.init(jax.random.PRNGKey(0)), replay, key)
+    b, _, _ = jax.jit(flat.update_once)(flat.init(jax.random.PRNGKey(0)), replay, key)
+    for x, y in zip(jax.tree.leaves(a.policy.params) + jax.tree.leaves(a.q.params),
+                    jax.tree.leaves(b.policy.params) + jax.tree.leaves(b.q.params)):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    assert jax.tree.leaves(b.policy.opt_state)[1].ndim == 1  # Adam's moments over one vector
+    assert update_variants.main(["--algos", "ddpg", "--optimizers", "per-leaf,flat", "--seeds", "1",
+                                 "--batch-size", "8", "--rounds", "1", "--warmup", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "Adam per-leaf" in out and "Adam flat" in out
 
 
 def test_cpu_devices_times_each_count_in_its_own_process(tmp_path, capsys):
