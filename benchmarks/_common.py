@@ -191,15 +191,11 @@ def filled_replay(agent, size: int | None = None, seed: int = 0):
 
 
 def devices_arg(text: str) -> str | int:
-    """``--devices``: ``auto`` or a count >= 1 (an argparse type)."""
-    import argparse
+    """``--devices``: ``dmlac_jax.devices.cpu_devices_argument``, imported when first used (so
+    ``--help`` does not import JAX)."""
+    from dmlac_jax.devices import cpu_devices_argument
 
-    from dmlac_jax.devices import parse_cpu_devices
-
-    try:
-        return parse_cpu_devices(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
+    return cpu_devices_argument(text)
 
 
 def setup_devices(devices: str | int, seeds: int, host_loop: bool = False) -> int:
@@ -217,30 +213,23 @@ def devices_for(devices: str | int, seeds: int) -> int:
     import jax
 
     from dmlac_jax.devices import cpu_devices_for
+    from dmlac_jax.train import seed_device_count
 
-    have = len(jax.devices())
     if devices == "auto":
-        n = min(cpu_devices_for(seeds), have)
-        while seeds % n:
-            n -= 1
-        return n
+        return seed_device_count(seeds, cpu_devices_for(seeds))
     n = int(devices)
-    if seeds % n or n > have:
+    if seeds % n or n > len(jax.devices()):
         raise ValueError(f"{seeds} seeds cannot be sharded evenly over {n} devices "
                          f"(this process has {len(jax.devices())})")
     return n
 
 
 def seed_sharding(devices: int):
-    """A ``NamedSharding`` of the leading (seed) axis over the first ``devices`` devices, as
-    ``train()`` shards it; ``None`` for one device."""
-    if devices <= 1:
-        return None
-    import jax
-    import numpy as np
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    """The seed axis sharded over the first ``devices`` devices, as ``train()`` shards it
+    (``dmlac_jax.train.sharding_over_seeds``); ``None`` for one device."""
+    from dmlac_jax.train import sharding_over_seeds
 
-    return NamedSharding(Mesh(np.asarray(jax.devices()[:devices]), ("seeds",)), PartitionSpec("seeds"))
+    return sharding_over_seeds(devices)
 
 
 def vmapped_update(agent, seeds: int, options: dict[str, Any] | None = None, devices: int = 1):
@@ -281,3 +270,23 @@ def parse_set(items: list[str]) -> dict[str, Any]:
         if isinstance(out[k], list):
             out[k] = tuple(out[k])
     return out
+
+
+def time_interleaved(variants: dict[Any, list], rounds: int, warmup: int) -> dict[Any, list[float]]:
+    """Seconds per call of every variant ``[compiled, states, replays, keys]`` (as
+    :func:`vmapped_update` returns them), round by round, each round calling every variant once in
+    turn (so a noisy machine's drift is spread over all of them); the warm-up rounds are dropped.
+    The donated states and replays are fed back."""
+    import jax
+
+    times: dict[Any, list[float]] = {name: [] for name in variants}
+    for r in range(warmup + rounds):
+        for name, v in variants.items():
+            compiled, states, replays, keys = v
+            t = time.perf_counter()
+            states, replays, metrics = compiled(states, replays, keys)
+            jax.block_until_ready(metrics)
+            if r >= warmup:
+                times[name].append(time.perf_counter() - t)
+            v[1], v[2] = states, replays
+    return times

@@ -51,16 +51,7 @@ def worker(spec: dict) -> dict:
             t = time.perf_counter()
             variants[d] = list(C.vmapped_update(agent, spec["seeds"], devices=d))
             compile_s[d] = time.perf_counter() - t
-        times = {d: [] for d in variants}
-        for i in range(spec["warmup"] + spec["rounds"]):
-            for d, v in variants.items():
-                compiled, states, replays, keys = v
-                t = time.perf_counter()
-                states, replays, metrics = compiled(states, replays, keys)
-                jax.block_until_ready(metrics)
-                if i >= spec["warmup"]:
-                    times[d].append(time.perf_counter() - t)
-                v[1], v[2] = states, replays
+        times = C.time_interleaved(variants, spec["rounds"], spec["warmup"])
         out[algo] = {
             str(d): {"ms_per_update_per_seed": C.median(times[d]) / config.updates_per_step / spec["seeds"] * 1e3,
                      "compile_s": compile_s[d], "call_times_s": times[d], "peak_rss_mib": C.peak_rss_mib(),

@@ -52,23 +52,6 @@ def with_flat_adam(agent):
     return sub(**{f.name: getattr(agent, f.name) for f in dataclasses.fields(agent)})
 
 
-def time_interleaved(variants: dict[str, list], rounds: int, warmup: int) -> dict[str, list[float]]:
-    """Seconds per call of every variant, round by round (the warm-up rounds dropped)."""
-    import jax
-
-    times: dict[str, list[float]] = {name: [] for name in variants}
-    for r in range(warmup + rounds):
-        for name, v in variants.items():
-            compiled, states, replays, keys = v
-            t = time.perf_counter()
-            states, replays, metrics = compiled(states, replays, keys)
-            jax.block_until_ready(metrics)
-            if r >= warmup:
-                times[name].append(time.perf_counter() - t)
-            v[1], v[2] = states, replays
-    return times
-
-
 def parse_list(text: str | None) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()] if text else []
 
@@ -123,7 +106,7 @@ def main(argv=None) -> int:
             # compiled as train() would
             variants[name] = list(C.vmapped_update(agent, args.seeds, devices=args.devices))
             labels[name] = value
-        times = time_interleaved(variants, args.rounds, args.warmup)
+        times = C.time_interleaved(variants, args.rounds, args.warmup)
         per = {name: C.median(ts) / base.updates_per_step / args.seeds * 1e3 for name, ts in times.items()}
         first = next(iter(per.values()))
         rows = [[algo, name, f"{ms:.3f}", f"{ms / first:.3f}"] for name, ms in per.items()]

@@ -2,9 +2,9 @@
 
 ``train`` shards its seeds over ``jax.devices()`` (:func:`dmlac_jax.train.seed_sharding`). On a
 GPU each seed shard gets its own accelerator. On a CPU, JAX shows one device by default, and one
-program that runs every seed vmapped leaves the cores idle between its many small kernels. The same
-host split into several CPU devices (``jax_num_cpu_devices``) runs one program per device
-concurrently, and those fill each other's gaps: on this project's 2-core machine, 5 Pendulum seeds
+program runs every seed vmapped. The same host split into several CPU devices
+(``jax_num_cpu_devices``) runs one program per device concurrently (most likely filling the gaps
+between one program's many small kernels; not measured directly): on this project's 2-core machine, 5 Pendulum seeds
 on 5 CPU devices took 0.71x (DMLAC) and 0.77x (DDPG) the time per update of the same 5 seeds on
 one device, and 10 seeds on 5 devices 0.59x (``docs/PERFORMANCE.md``, each count in its own
 process). The results are the same to float rounding, which a long run amplifies like any other
@@ -85,6 +85,16 @@ def parse_cpu_devices(text: str) -> str | int:
     if n < 1:
         raise ValueError(f"expected 'auto' or an int >= 1, got {text!r}")
     return n
+
+
+def cpu_devices_argument(text: str) -> str | int:
+    """:func:`parse_cpu_devices` as an ``argparse`` type (its message in the usage error)."""
+    import argparse
+
+    try:
+        return parse_cpu_devices(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def configure_cpu_devices(spec: str | int, num_seeds: int, *, host_loop: bool = False) -> int:

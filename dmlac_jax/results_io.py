@@ -100,7 +100,7 @@ def summarize(result, *, steps_run: int | None = None) -> dict[str, Any]:
         "final_cumulative_reward_std": float(final.std()),
         "num_episodes": [len(r) for r in result.episode_returns],
         "compile_seconds": float(result.compile_seconds),
-        "devices": int(getattr(result, "devices", 1)),
+        "devices": int(result.devices),
         "run_seconds": run_seconds,
         "steps_run": steps_run,
         # Environment steps per second of wall time; all seeds step together (vmap), so the number

@@ -277,13 +277,22 @@ def seed_sharding(config: Config) -> NamedSharding | None:
     ``None`` (no sharding) on a single device. Seeds are independent, so the partitioned program
     has no communication inside the loop. On a CPU, :func:`dmlac_jax.use_cpu_devices` splits the
     host into several devices, which runs several seeds faster than one device does."""
-    devices = jax.devices()
-    n = min(config.num_devices or len(devices), len(devices))
-    while config.num_seeds % n:
+    return sharding_over_seeds(seed_device_count(config.num_seeds, config.num_devices))
+
+
+def seed_device_count(num_seeds: int, limit: int | None = None) -> int:
+    """The largest count of ``jax.devices()`` (at most ``limit``) that divides ``num_seeds``."""
+    n = min(limit or len(jax.devices()), len(jax.devices()))
+    while num_seeds % n:
         n -= 1
+    return n
+
+
+def sharding_over_seeds(n: int) -> NamedSharding | None:
+    """The leading (seed) axis sharded over the first ``n`` devices; ``None`` for one device."""
     if n <= 1:
         return None
-    return NamedSharding(Mesh(np.asarray(devices[:n]), ("seeds",)), PartitionSpec("seeds"))
+    return NamedSharding(Mesh(np.asarray(jax.devices()[:n]), ("seeds",)), PartitionSpec("seeds"))
 
 
 def _fetch(tree: Any) -> Any:

@@ -751,16 +751,9 @@ def run_experiment(name: str, opts: Options) -> list[str]:
     return failures
 
 
-def _cpu_devices(text: str):
-    from dmlac_jax.devices import parse_cpu_devices
-
-    try:
-        return parse_cpu_devices(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
 def make_parser() -> argparse.ArgumentParser:
+    from dmlac_jax.devices import cpu_devices_argument
+
     p = argparse.ArgumentParser(prog="run.py", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("experiment", choices=[*spec.ORDER, "all"])
@@ -776,7 +769,7 @@ def make_parser() -> argparse.ArgumentParser:
                                                      f"(default {spec.GYM_EVAL_EPISODES}, 2 with --quick)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--dry-run", action="store_true", help="print each variant's config and update count; train nothing")
-    p.add_argument("--cpu-devices", type=_cpu_devices, default="auto", metavar="auto|N",
+    p.add_argument("--cpu-devices", type=cpu_devices_argument, default="auto", metavar="auto|N",
                    help="CPU devices to shard the seeds over (default auto: dmlac_jax.cpu_devices_for(seeds), as "
                         "`dmlac-jax train`; docs/PERFORMANCE.md)")
     p.add_argument("--xla-cache", help="persistent XLA compilation cache directory (speeds up reruns)")
