@@ -1,12 +1,14 @@
 #!/usr/bin/env python
 """Interleaved timing, in one process, of the seed-vmapped agent update under implementation
-variants that a config does not name: the sum tree's fan-out, XLA:CPU's vector width, and Adam
-per parameter leaf or over one flattened vector per network (``optax.flatten``).
+variants that a config does not name: the sum tree's fan-out, XLA:CPU's vector width, Adam
+per parameter leaf or over one flattened vector per network (``optax.flatten``), and the dense
+layers' kernel gradient as ``x^T g`` (``networks.dense_product``) or by JAX's own transpose rule.
 
     python benchmarks/update_variants.py --fanouts 4,8,16,64              # DMLAC n=1 and DDPG, 5 seeds
     python benchmarks/update_variants.py --vector-widths 0,512 --algos dmlac1,dmlac5,ddpg
     python benchmarks/update_variants.py --fanouts 8,64 --seeds 1 --rounds 10 --json out.json
     python benchmarks/update_variants.py --optimizers per-leaf,flat --devices 5 --algos dmlac1,dmlac5,ddpg
+    python benchmarks/update_variants.py --kernel-grads jax,xtg --devices 5 --algos dmlac1,dmlac5,ddpg
 
 Every variant of an algorithm is compiled first (``jax.jit(jax.vmap(agent.update))``, U = 10,
 thesis sizes, prioritized replay filled to capacity, state donated); then each round calls every
@@ -21,6 +23,7 @@ device counts).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
 import sys
@@ -52,6 +55,22 @@ def with_flat_adam(agent):
     return sub(**{f.name: getattr(agent, f.name) for f in dataclasses.fields(agent)})
 
 
+@contextlib.contextmanager
+def kernel_gradients(kind: str):
+    """While tracing inside this block, the dense layers compute their kernel gradient as
+    ``x^T g`` (``"xtg"``, the library's ``networks.dense_product``) or with nn.Dense's own
+    ``lax.dot_general`` and JAX's transpose rule (``"jax"``: ``g^T x``, then a transpose)."""
+    from dmlac_jax import networks
+
+    original = networks.dense_dot_general
+    if kind == "jax":
+        networks.dense_dot_general = __import__("jax").lax.dot_general
+    try:
+        yield
+    finally:
+        networks.dense_dot_general = original
+
+
 def parse_list(text: str | None) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()] if text else []
 
@@ -63,6 +82,8 @@ def main(argv=None) -> int:
     ap.add_argument("--vector-widths", default=None,
                     help="Config.cpu_vector_width values to compare, e.g. 0,512 (0: XLA's default)")
     ap.add_argument("--optimizers", default=None, help="per-leaf and/or flat (optax.flatten around each Adam)")
+    ap.add_argument("--kernel-grads", default=None,
+                    help="jax and/or xtg: the dense layers' kernel gradient by JAX's transpose rule or as x^T g")
     ap.add_argument("--devices", type=int, default=1, help="CPU devices to shard every variant's seeds over")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--batch-size", type=int, default=256)
@@ -72,10 +93,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     fanouts, widths = parse_list(args.fanouts), parse_list(args.vector_widths)
     optimizers = [x.strip() for x in args.optimizers.split(",") if x.strip()] if args.optimizers else []
-    if sum(map(bool, (fanouts, widths, optimizers))) != 1:
-        ap.error("give exactly one of --fanouts, --vector-widths and --optimizers")
+    grads = [x.strip() for x in args.kernel_grads.split(",") if x.strip()] if args.kernel_grads else []
+    if sum(map(bool, (fanouts, widths, optimizers, grads))) != 1:
+        ap.error("give exactly one of --fanouts, --vector-widths, --optimizers and --kernel-grads")
     if any(o not in ("per-leaf", "flat") for o in optimizers):
         ap.error("--optimizers takes per-leaf and/or flat")
+    if any(g not in ("jax", "xtg") for g in grads):
+        ap.error("--kernel-grads takes jax and/or xtg")
     if args.seeds < 1 or args.rounds < 1 or args.warmup < 0:
         ap.error("--seeds and --rounds must be >= 1, --warmup >= 0")
     if args.devices < 1 or args.seeds % args.devices:
@@ -91,20 +115,25 @@ def main(argv=None) -> int:
     for algo in [a.strip() for a in args.algos.split(",") if a.strip()]:
         base = C.thesis_config(algo, batch_size=args.batch_size)
         variants, labels = {}, {}
-        for value in fanouts or widths or optimizers:
+        for value in fanouts or widths or optimizers or grads:
+            tracing = contextlib.nullcontext()
             if fanouts:
                 agent = with_fanout(make_agent(base, 3, [-2.0], [2.0]), value)
                 name = f"fanout {value} (depth {agent.replay_buffer.depth})"
             elif widths:
                 agent = make_agent(base.replace(cpu_vector_width=value), 3, [-2.0], [2.0])
                 name = f"vector width {value or 'XLA default'}"
-            else:
+            elif optimizers:
                 agent = make_agent(base, 3, [-2.0], [2.0])
                 agent = with_flat_adam(agent) if value == "flat" else agent
                 name = f"Adam {value}"
+            else:
+                agent = make_agent(base, 3, [-2.0], [2.0])
+                tracing = kernel_gradients(value)
+                name = {"jax": "kernel grad by JAX's rule (g^T x)", "xtg": "kernel grad x^T g"}[value]
             print(f"... compiling {algo}, {name}", flush=True)
-            # compiled as train() would
-            variants[name] = list(C.vmapped_update(agent, args.seeds, devices=args.devices))
+            with tracing:  # compiled as train() would
+                variants[name] = list(C.vmapped_update(agent, args.seeds, devices=args.devices))
             labels[name] = value
         times = C.time_interleaved(variants, args.rounds, args.warmup)
         per = {name: C.median(ts) / base.updates_per_step / args.seeds * 1e3 for name, ts in times.items()}

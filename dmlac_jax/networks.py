@@ -44,6 +44,47 @@ def _elu_jvp(primals, tangents):
     return y, dx * (jnp.minimum(y, 0.0) + 1.0)
 
 
+@jax.custom_vjp
+def dense_product(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """``x [..., I] @ kernel [I, O] -> [..., O]``, the product of every dense layer.
+
+    The forward is ``lax.dot_general``. The custom VJP only changes how the kernel's gradient
+    is computed: as one ``x^T g`` product ``[I, O]`` that contracts the flattened leading
+    dimensions. JAX's own transpose rule gives ``g^T x``, an ``[O, I]`` product, then a
+    transpose. Both are the same sums (up to float rounding). On XLA:CPU the first form runs
+    much faster when ``O`` is narrow and ``I`` wide, the layers with a 3-wide output. The
+    gradient of ``x`` is ``g kernel^T``, as in JAX. The measured effect is in
+    docs/PERFORMANCE.md, item 11."""
+    return jax.lax.dot_general(x, kernel, (((x.ndim - 1,), (0,)), ((), ())))
+
+
+def _dense_product_fwd(x, kernel):
+    return dense_product(x, kernel), (x, kernel)
+
+
+def _dense_product_bwd(residual, g):
+    x, kernel = residual
+    d_in, d_out = kernel.shape
+    dx = jax.lax.dot_general(g, kernel, (((g.ndim - 1,), (1,)), ((), ())))
+    dk = jax.lax.dot_general(x.reshape(-1, d_in), g.reshape(-1, d_out), (((0,), (0,)), ((), ())))
+    return dx, dk
+
+
+dense_product.defvjp(_dense_product_fwd, _dense_product_bwd)
+
+
+def dense_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None):
+    """``nn.Dense``'s ``dot_general`` hook, routed to :func:`dense_product`. Only the product
+    ``nn.Dense`` makes (last axis of ``lhs`` with axis 0 of a 2-D ``rhs``) at default precision
+    is accepted."""
+    (contract_l, contract_r), (batch_l, batch_r) = dimension_numbers
+    if (tuple(contract_l), tuple(contract_r)) != ((lhs.ndim - 1,), (0,)) or batch_l or batch_r \
+            or rhs.ndim != 2 or precision is not None or preferred_element_type is not None:
+        raise ValueError("dense_dot_general serves nn.Dense's [..., I] x [I, O] product at default precision; "
+                         f"got dimension_numbers={dimension_numbers}, precision={precision}")
+    return dense_product(lhs, rhs)
+
+
 ACTIVATIONS: dict[str, Activation] = {
     "elu": elu,
     "relu": nn.relu,
@@ -68,7 +109,8 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
-        dense = partial(nn.Dense, kernel_init=_kernel_init, bias_init=BIAS_INITS[self.bias_init])
+        dense = partial(nn.Dense, kernel_init=_kernel_init, bias_init=BIAS_INITS[self.bias_init],
+                        dot_general=dense_dot_general)
         for width in self.hidden:
             x = act(dense(width)(x))
         return dense(self.out_dim)(x)
@@ -91,7 +133,8 @@ class StateActionMLP(nn.Module):
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
-        dense = partial(nn.Dense, kernel_init=_kernel_init, bias_init=BIAS_INITS[self.bias_init])
+        dense = partial(nn.Dense, kernel_init=_kernel_init, bias_init=BIAS_INITS[self.bias_init],
+                        dot_general=dense_dot_general)
         if self.embedding:
             hs = act(dense(self.embed_dim, name="state_embed")(state))
             ha = act(dense(self.embed_dim, name="action_embed")(action))

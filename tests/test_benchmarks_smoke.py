@@ -267,6 +267,34 @@ def test_update_variants_flat_adam_is_the_same_step_over_one_vector(capsys):
     assert "Adam per-leaf" in out and "Adam flat" in out
 
 
+def test_update_variants_kernel_grads_swap_the_product_only(capsys):
+    """``kernel_gradients("jax")`` puts nn.Dense's own product back while tracing (no custom VJP
+    in the jaxpr) and restores the library's afterwards; both give the same update step to float
+    rounding; the sweep runs."""
+    import update_variants
+
+    agent = make_agent(_config("ddpg"), S, [-2.0], [2.0])
+    replay = _common.filled_replay(agent, 64)
+    state, key = agent.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(3)
+
+    def step_and_primitives():
+        jaxpr = jax.make_jaxpr(lambda s, r, k: agent.update_once(s, r, k))(state, replay, key)
+        return agent.update_once(state, replay, key)[0], str(jaxpr)
+
+    ours, ours_text = step_and_primitives()
+    with update_variants.kernel_gradients("jax"):
+        plain, plain_text = step_and_primitives()
+    assert "name=dense_product" in ours_text and "name=dense_product" not in plain_text
+    assert step_and_primitives()[1] == ours_text  # restored
+    for x, y in zip(jax.tree.leaves((ours.policy.params, ours.q.params)),
+                    jax.tree.leaves((plain.policy.params, plain.q.params))):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    assert update_variants.main(["--algos", "ddpg", "--kernel-grads", "jax,xtg", "--seeds", "1",
+                                 "--batch-size", "8", "--rounds", "1", "--warmup", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "kernel grad by JAX's rule (g^T x)" in out and "kernel grad x^T g" in out
+
+
 def test_cpu_devices_times_each_count_in_its_own_process(tmp_path, capsys):
     """Two worker processes (1 and 2 CPU devices, 2 seeds, a tiny DDPG): each has exactly its
     device count, the seeds' state is sharded over all of them, and the table has both."""

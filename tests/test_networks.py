@@ -161,3 +161,66 @@ def test_elu_matches_numpy_value_and_derivative_including_extremes():
     xs = jnp.asarray([-2.0, -0.5, 0.5, 2.0], jnp.float32)
     np.testing.assert_allclose(np.asarray(jax.vmap(jax.grad(jax.grad(elu)))(xs)),
                                [np.exp(-2.0), np.exp(-0.5), 0.0, 0.0], rtol=1e-6)
+
+
+@pytest.mark.parametrize("x_shape,kernel_shape", [((7, 3), (3, 5)), ((2, 7, 4), (4, 3)), ((6,), (6, 1))])
+def test_dense_product_value_and_gradients_match_numpy(x_shape, kernel_shape):
+    """The custom VJP's kernel gradient x^T g (leading dimensions flattened) and input gradient
+    g W^T against float64 numpy, for a loss sum(c * (x @ W)) whose cotangent is c."""
+    from dmlac_jax.networks import dense_product
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=x_shape).astype(np.float32)
+    w = rng.normal(size=kernel_shape).astype(np.float32)
+    c = rng.normal(size=x_shape[:-1] + kernel_shape[1:]).astype(np.float32)
+    out, (dx, dw) = jax.value_and_grad(lambda x, w: jnp.sum(c * dense_product(x, w)), argnums=(0, 1))(x, w)
+    x64, w64, c64 = (v.astype(np.float64) for v in (x, w, c))
+    np.testing.assert_allclose(out, np.sum(c64 * (x64 @ w64)), rtol=1e-5)
+    np.testing.assert_allclose(dx, c64 @ w64.T, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(dw, x64.reshape(-1, kernel_shape[0]).T @ c64.reshape(-1, kernel_shape[1]),
+                               rtol=1e-5, atol=1e-5)
+    assert dw.shape == kernel_shape and dx.shape == x_shape
+
+
+def test_dense_layers_use_dense_product_and_match_plain_autodiff():
+    """Every dense layer goes through dense_dot_general: a network's parameter gradients (vmapped
+    over seeds, as in training) equal those of the same network on nn.Dense's own product, and
+    the second derivative (grad of grad) still works through the custom VJP."""
+    from dmlac_jax import networks
+
+    s, a = _inputs(4)
+    net = TransitionModel(S, embed_dim=6, hidden=(5,))
+    params = jax.vmap(lambda k: net.init(k, s, a))(jax.random.split(jax.random.PRNGKey(0), 2))
+    loss = lambda p: jnp.sum(net.apply(p, s, a) ** 2)  # noqa: E731
+    one = jax.tree.map(lambda x: x[0], params)
+    # a new function each time: make_jaxpr caches traces by function
+    primitives = lambda: [e.primitive.name for e in jax.make_jaxpr(lambda p: loss(p))(one).jaxpr.eqns]  # noqa: E731
+    assert primitives().count("custom_vjp_call") == 4  # state and action embeddings, hidden, output
+    grads = jax.vmap(jax.grad(loss))(params)
+    original = networks.dense_dot_general
+    try:
+        networks.dense_dot_general = jax.lax.dot_general  # what nn.Dense uses by default
+        assert "custom_vjp_call" not in primitives()
+        plain = jax.vmap(jax.grad(loss))(params)
+    finally:
+        networks.dense_dot_general = original
+    for g, p in zip(jax.tree.leaves(grads), jax.tree.leaves(plain)):
+        np.testing.assert_allclose(g, p, rtol=1e-5, atol=1e-6)
+    # d/dx of (d/dW of sum(elu(x W)))
+    w = jnp.asarray(np.random.default_rng(5).normal(size=(S, 4)), jnp.float32)
+    f = lambda x, w: jnp.sum(networks.elu(networks.dense_product(x, w)))  # noqa: E731
+    g_of_g = jax.grad(lambda x: jnp.sum(jax.grad(f, argnums=1)(x, w) ** 2))(jnp.asarray(s))
+    h = lambda x, w: jnp.sum(networks.elu(x @ w))  # noqa: E731
+    np.testing.assert_allclose(g_of_g, jax.grad(lambda x: jnp.sum(jax.grad(h, argnums=1)(x, w) ** 2))(jnp.asarray(s)),
+                               rtol=1e-5, atol=1e-5)
+
+
+def test_dense_dot_general_rejects_other_products():
+    from dmlac_jax.networks import dense_dot_general
+
+    x, w = jnp.ones((4, 3)), jnp.ones((4, 5))
+    with pytest.raises(ValueError, match="dense_dot_general serves"):
+        dense_dot_general(x, w, (((0,), (0,)), ((), ())))
+    with pytest.raises(ValueError, match="precision"):
+        dense_dot_general(jnp.ones((4, 3)), jnp.ones((3, 5)), (((1,), (0,)), ((), ())),
+                          precision=jax.lax.Precision.HIGHEST)
