@@ -6,6 +6,12 @@ subprocess.
 
     .venv-peer/bin/python benchmarks/peer_compare.py --json results/peer_compare.json
     .venv-peer/bin/python benchmarks/peer_compare.py --agents rejax-ddpg,ddpg --seeds 1 --steps 20 --repeats 1
+    .venv-peer/bin/python benchmarks/peer_compare.py --agents rejax-ddpg,ddpg,dmlac1 --seeds 5 --devices 5
+
+``--devices N`` gives every worker process N CPU devices and shards the seeds of both libraries
+over them (each configuration over the largest count that divides its seeds): ours as
+``train()`` shards them, rejax's vmapped train function by ``jax.jit`` with the same seed
+sharding on its state. Both sides then run the layout that ``dmlac-jax train`` uses by default.
 
 rejax needs gymnax, which conflicts with the gymnasium of the project's own venv, so the peer runs
 in a separate venv (``.venv-peer``, see benchmarks/README.md for the exact commands) that also
@@ -181,6 +187,9 @@ def _worker_ours(spec: dict[str, Any]) -> dict[str, Any]:
 
     config = _ours_config(spec)
     first = train(config)  # compiles; its run is the untimed warm-up
+    if first.devices != spec["devices"]:
+        raise RuntimeError(f"train() sharded {config.num_seeds} seeds over {first.devices} devices, "
+                           f"expected {spec['devices']}")
     run_s, recompile_s, updating_steps, finite = [], [], [], True
     for _ in range(spec["repeats"]):
         res = train(config)  # the same compiled program (cached in the process), from a fresh state
@@ -288,9 +297,14 @@ def _worker_rejax(spec: dict[str, Any]) -> dict[str, Any]:
     if n == 1:  # rejax's single-seed use: jit(algo.train)
         init = jax.jit(lambda k: algo.init_state(k[0]))
         train_fn = jax.jit(run, donate_argnums=0)
-    else:  # its README's multi-seed use: vmap of the train function over seeds
+    elif spec["devices"] == 1:  # its README's multi-seed use: vmap of the train function over seeds
         init = jax.jit(jax.vmap(algo.init_state))
         train_fn = jax.jit(jax.vmap(run), donate_argnums=0)
+    else:  # the same, its seed axis sharded over the devices as our train() shards ours
+        sharding = C.seed_sharding(spec["devices"])
+        keys = jax.device_put(keys, sharding)
+        init = jax.jit(jax.vmap(algo.init_state), in_shardings=sharding, out_shardings=sharding)
+        train_fn = jax.jit(jax.vmap(run), donate_argnums=0, in_shardings=sharding, out_shardings=sharding)
 
     t = time.perf_counter()
     ts = jax.block_until_ready(init(keys))
@@ -358,6 +372,8 @@ def _rejax_fields(algo) -> dict[str, Any]:
 
 
 def worker(spec: dict[str, Any]) -> dict[str, Any]:
+    if spec["devices"] > 1:
+        C.setup_devices(spec["devices"], spec["num_seeds"])  # before JAX's first computation
     import jax
 
     C.disable_persistent_cache()
@@ -381,9 +397,15 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------- the driver
 
 
-def make_specs(agents, seeds, steps: int | None, repeats: int, sizes: dict[str, Any]) -> list[dict[str, Any]]:
-    return [{"agent": a, "library": library(a), "num_seeds": n, "steps": steps or default_steps(n),
-             "repeats": repeats, **sizes}
+def spec_devices(num_seeds: int, devices: int) -> int:
+    """The largest device count up to ``devices`` that divides ``num_seeds``."""
+    return max(d for d in range(1, min(devices, num_seeds) + 1) if num_seeds % d == 0)
+
+
+def make_specs(agents, seeds, steps: int | None, repeats: int, sizes: dict[str, Any],
+               devices: int = 1) -> list[dict[str, Any]]:
+    return [{"agent": a, "library": library(a), "num_seeds": n, "devices": spec_devices(n, devices),
+             "steps": steps or default_steps(n), "repeats": repeats, **sizes}
             for n in seeds for a in agents]
 
 
@@ -404,16 +426,16 @@ def run_one(spec: dict[str, Any], python: str, timeout: float | None) -> dict[st
     return {**spec, "error": f"worker exited with {proc.returncode}:\n{tail}", "subprocess_wall_s": wall}
 
 
-HEADERS = ["agent", "seeds", "steps/run", "compile s", "env steps/s", "seed-steps/s", "updates/s",
+HEADERS = ["agent", "seeds", "devices", "steps/run", "compile s", "env steps/s", "seed-steps/s", "updates/s",
            "ms/update/seed", "MFLOP/update", "GFLOP/s", "draw ms", "peak RSS MiB"]
 
 
 def table(results: list[dict[str, Any]]) -> str:
     rows = []
     for r in results:
-        head = [agent_label(r["agent"]), r["num_seeds"], r["steps"]]
+        head = [agent_label(r["agent"]), r["num_seeds"], r.get("devices", 1), r["steps"]]
         if "error" in r:
-            rows.append(head + ["ERROR"] + ["-"] * (len(HEADERS) - 4))
+            rows.append(head + ["ERROR"] + ["-"] * (len(HEADERS) - 5))
             continue
         rows.append(head + [C.fmt(r["compile_s"]), C.fmt(r["env_steps_per_s"]), C.fmt(r["seed_steps_per_s"]),
                             C.fmt(r["updates_per_s"]), C.fmt(r["ms_per_update_per_seed"]),
@@ -481,7 +503,9 @@ def notes(sizes: dict[str, Any]) -> list[str]:
         "Seeds: rejax 5 seeds = jax.vmap over its train function (as its README does); under vmap its "
         "lax.cond on the (batched) global step become selects, so both branches run. Ours: "
         "num_seeds=5 (seed-vmapped inside train(); its learning-starts cond stays a real cond). "
-        "1 seed: rejax's train unvmapped, ours a vmap over one seed.",
+        "1 seed: rejax's train unvmapped, ours a vmap over one seed. With --devices N (the devices "
+        "column) both sides' seed axes are sharded over N CPU devices: ours by train(), rejax's "
+        "vmapped train function by jax.jit with the same NamedSharding on its state.",
         "Timing: ours = run_seconds of one dmlac_jax.train() call (one chunk; includes fetching the "
         "step logs), the first call's compile_seconds as compile s; rejax = one call of the program "
         "compiled by jax.jit(algo.train, donate).lower(state).compile(compiler_options=...) with the XLA "
@@ -523,6 +547,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=None,
                    help="environment steps per timed run (default: max(20, 100 // seeds))")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per configuration (default: 3)")
+    p.add_argument("--devices", type=int, default=1,
+                   help="CPU devices per worker; both libraries' seeds are sharded over them (default: 1)")
     p.add_argument("--json", default=None, help="write the results here")
     p.add_argument("--timeout", type=float, default=1200, help="seconds per configuration (default: 1200)")
     p.add_argument("--python", default=sys.executable,
@@ -558,6 +584,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--steps must be >= 2 (the first step does not update)")
     if args.repeats < 1:
         p.error("--repeats must be >= 1")
+    if args.devices < 1:
+        p.error("--devices must be >= 1")
     if len(args.hidden_sizes) < 2 or args.hidden_sizes[0] % 2:
         p.error("--hidden needs >= 2 widths, the first even (our critic embeds s and a in half of it each)")
     if min(args.batch_size, args.updates_per_step, args.replay_capacity) < 1:
@@ -580,13 +608,14 @@ def main(argv=None) -> int:
         return 0
 
     sizes = sizes_of(args)
-    specs = make_specs(args.agent_list, args.seed_list, args.steps, args.repeats, sizes)
+    specs = make_specs(args.agent_list, args.seed_list, args.steps, args.repeats, sizes, args.devices)
     print(f"ours: {args.python}\npeer: {args.peer_python}", flush=True)
     load_start = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     results = []
     t0 = time.perf_counter()
     for i, spec in enumerate(specs, 1):
-        print(f"[{i}/{len(specs)}] {spec['agent']} seeds={spec['num_seeds']} steps={spec['steps']} x "
+        print(f"[{i}/{len(specs)}] {spec['agent']} seeds={spec['num_seeds']} devices={spec['devices']} "
+              f"steps={spec['steps']} x "
               f"{spec['repeats']} ...", end=" ", flush=True)
         python = args.peer_python if spec["library"] == "rejax" else args.python
         r = run_one(spec, python, args.timeout)

@@ -77,6 +77,12 @@ def test_parse_args_defaults_and_errors():
     assert [(s["agent"], s["library"], s["num_seeds"], s["steps"]) for s in specs] == [
         ("rejax-ddpg", "rejax", 1, 100), ("ddpg", "dmlac_jax", 1, 100),
         ("rejax-ddpg", "rejax", 5, 20), ("ddpg", "dmlac_jax", 5, 20)]
+    assert {s["devices"] for s in specs} == {1} and a.devices == 1
+    # --devices: each configuration gets the largest count up to it that divides its seeds
+    specs = P.make_specs(["ddpg"], [1, 4, 5, 6], None, 2, P.sizes_of(P.parse_args([])), devices=5)
+    assert [(s["num_seeds"], s["devices"]) for s in specs] == [(1, 1), (4, 4), (5, 5), (6, 3)]
+    with pytest.raises(SystemExit):
+        P.parse_args(["--devices", "0"])
 
 
 def _fake(agent, n, ms, jax_version="0.10.2"):
@@ -94,6 +100,7 @@ def test_table_ratios_versions_and_notes():
     text = P.table(results)
     lines = text.splitlines()
     assert lines[0].split("  ")[0].strip() == "agent" and len(lines) == 2 + len(results)
+    assert lines[0].split()[:3] == ["agent", "seeds", "devices"]
     assert "rejax DDPG (TD3, 1 critic)" in text and "ours DMLAC n=1" in text and "ERROR" in lines[-1]
     rat = P.ratios(results)
     assert len(rat) == 1 and "2.00x our DDPG's time per update" in rat[0]
