@@ -51,10 +51,11 @@ def dense_product(x: jax.Array, kernel: jax.Array) -> jax.Array:
     The forward is ``lax.dot_general``. The custom VJP only changes how the kernel's gradient
     is computed: as one ``x^T g`` product ``[I, O]`` that contracts the flattened leading
     dimensions. JAX's own transpose rule gives ``g^T x``, an ``[O, I]`` product, then a
-    transpose. Both are the same sums (up to float rounding). On XLA:CPU the first form runs
-    much faster when ``O`` is narrow and ``I`` wide, the layers with a 3-wide output. The
-    gradient of ``x`` is ``g kernel^T``, as in JAX. The measured effect is in
-    docs/PERFORMANCE.md, item 11."""
+    transpose. Both are the same sums (up to float rounding). XLA:CPU keeps JAX's order under
+    ``vmap`` and runs it ~10x slower when ``I`` is narrow: the layers with a 3-wide input (the
+    first layers of the policy and of V, the models' state embeddings), whose ``[O, 3]`` product
+    has a 3-wide minor dimension. The gradient of ``x`` is ``g kernel^T``, as in JAX. The
+    measured effect is in docs/PERFORMANCE.md, item 11."""
     return jax.lax.dot_general(x, kernel, (((x.ndim - 1,), (0,)), ((), ())))
 
 
