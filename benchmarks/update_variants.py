@@ -60,11 +60,13 @@ def kernel_gradients(kind: str):
     """While tracing inside this block, the dense layers compute their kernel gradient as
     ``x^T g`` (``"xtg"``, the library's ``networks.dense_product``) or with nn.Dense's own
     ``lax.dot_general`` and JAX's transpose rule (``"jax"``: ``g^T x``, then a transpose)."""
+    import jax
+
     from dmlac_jax import networks
 
     original = networks.dense_dot_general
     if kind == "jax":
-        networks.dense_dot_general = __import__("jax").lax.dot_general
+        networks.dense_dot_general = jax.lax.dot_general
     try:
         yield
     finally:
