@@ -99,3 +99,60 @@ def test_command_line_splits_the_cpu_before_jax_starts(tmp_path):
     assert cpu_devices_for(2) == 2
     assert "seeds on 2 device(s)" in proc.stdout
     assert json.loads((out / "summary.json").read_text())["devices"] == 2
+
+
+MULTIPROCESS_SCRIPT = textwrap.dedent("""
+    import sys, jax, numpy as np
+    process, port, out, ckpt = int(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4]
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives across processes
+    jax.distributed.initialize(coordinator_address=f"127.0.0.1:{port}", num_processes=2, process_id=process)
+    assert jax.process_count() == 2 and len(jax.devices()) == 2 and len(jax.local_devices()) == 1
+    from dmlac_jax import Config, train
+    c = Config.preset("pendulum", policy_hidden=(8,), value_hidden=(8,), embed_dim=8, sa_hidden=(8,),
+                      batch_size=8, updates_per_step=2, learning_starts=6, replay_capacity=64,
+                      total_steps=16, chunk_size=8, num_seeds=2, progress=False)
+    r = train(c, checkpoint_dir=ckpt)
+    assert r.devices == 2
+    np.savez(out, rewards=r.rewards, value_loss=r.metrics["value_loss"],
+             leaves=np.concatenate([np.ravel(x) for x in jax.tree.leaves(r.agent)]))
+    print("PROCESS-OK", process)
+""")
+
+
+def test_two_processes_after_distributed_initialize_match_one_process(tmp_path):
+    """The multi-host path on one machine: two processes joined by ``jax.distributed.initialize``
+    (one CPU device each, gloo collectives) shard 2 seeds over both devices; each process gets the
+    whole result (logs and agent gathered across processes), equal to one process's run; the
+    checkpoint the run writes (from process 0) resumes in a later one-process train()."""
+    import socket
+
+    import numpy as np
+
+    from dmlac_jax import Config, train
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = str(s.getsockname()[1])
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    ckpt = tmp_path / "ckpt"
+    procs = [subprocess.Popen([sys.executable, "-c", MULTIPROCESS_SCRIPT, str(i), port, str(tmp_path / f"p{i}.npz"),
+                               str(ckpt)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for i, (p, (stdout, stderr)) in enumerate(zip(procs, outs)):
+        assert p.returncode == 0 and f"PROCESS-OK {i}" in stdout, stdout[-3000:] + stderr[-3000:]
+    p0, p1 = (np.load(tmp_path / f"p{i}.npz") for i in range(2))
+    c = Config.preset("pendulum", policy_hidden=(8,), value_hidden=(8,), embed_dim=8, sa_hidden=(8,),
+                      batch_size=8, updates_per_step=2, learning_starts=6, replay_capacity=64,
+                      total_steps=16, chunk_size=8, num_seeds=2, progress=False)
+    one = train(c.replace(num_devices=1))
+    leaves = np.concatenate([np.ravel(x) for x in jax.tree.leaves(one.agent)])
+    for r in (p0, p1):
+        np.testing.assert_allclose(r["rewards"], one.rewards, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(r["value_loss"], one.metrics["value_loss"], rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(r["leaves"], leaves, rtol=1e-4, atol=1e-5)
+    assert np.isfinite(one.metrics["value_loss"][:, c.learning_starts:]).all()
+    resumed = train(c.replace(num_devices=1), checkpoint_dir=str(ckpt))  # the 2-process run's checkpoint
+    assert resumed.steps_run == 0
+    np.testing.assert_allclose(resumed.rewards, p0["rewards"])
