@@ -232,6 +232,14 @@ def seed_sharding(devices: int):
     return sharding_over_seeds(devices)
 
 
+def stack_seeds(tree, seeds: int):
+    """``tree`` with a new leading seed axis: ``seeds`` copies of every leaf."""
+    import jax
+    import jax.numpy as jnp
+
+    return jax.tree.map(lambda x: jnp.stack([x] * seeds), tree)
+
+
 def vmapped_update(agent, seeds: int, options: dict[str, Any] | None = None, devices: int = 1):
     """``(compiled, states, replays, keys)``: ``jax.jit(jax.vmap(agent.update))`` over ``seeds``
     fresh agents and copies of a replay filled to capacity (:func:`filled_replay`), state and
@@ -239,13 +247,12 @@ def vmapped_update(agent, seeds: int, options: dict[str, Any] | None = None, dev
     (:func:`seed_sharding`), compiled with the XLA ``options`` (``None``: those ``train()``
     compiles its loop with, ``dmlac_jax.train.compiler_options``)."""
     import jax
-    import jax.numpy as jnp
 
     from dmlac_jax.train import compiler_options
 
     sharding = seed_sharding(devices)
     states = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), seeds))
-    replays = jax.tree.map(lambda x: jnp.stack([x] * seeds), filled_replay(agent))
+    replays = stack_seeds(filled_replay(agent), seeds)
     keys = jax.random.split(jax.random.PRNGKey(1), seeds)
     if sharding is not None:
         states, replays, keys = jax.device_put((states, replays, keys), sharding)

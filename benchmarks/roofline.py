@@ -27,7 +27,6 @@ Parts:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -159,13 +158,6 @@ def reference_matmul(calls: int, size: int = 1024) -> dict[str, Any]:
 # ------------------------------------------------------------------------- (c) update timing
 
 
-def _stack(tree, seeds: int):
-    import jax
-    import jax.numpy as jnp
-
-    return jax.tree.map(lambda x: jnp.stack([x] * seeds), tree)
-
-
 def build_update(config, obs_dim: int, action_dim: int, seeds: int = 1, devices: int = 1):
     """The agent, a compiled ``jax.jit(agent.update)`` (``jax.vmap``-ed over ``seeds`` when
     ``seeds > 1``, sharded over ``devices``; state and replay donated, as inside the training scan)
@@ -246,7 +238,7 @@ def time_replay_only(agent, calls: int, seeds: int = 1, devices: int = 1) -> dic
         return jax.lax.scan(one, replay, jax.random.split(key, c.updates_per_step))
 
     sharding = C.seed_sharding(devices)
-    replay = _stack(C.filled_replay(agent), seeds)
+    replay = C.stack_seeds(C.filled_replay(agent), seeds)
     if sharding is not None:
         replay = jax.device_put(replay, sharding)
 

@@ -34,13 +34,19 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import _common as C  # noqa: E402
 
 
+def _with_property(agent, name: str, suffix: str, change):
+    """``agent`` as an instance of a subclass whose property ``name`` returns ``change`` of the
+    original property's value (every field equal)."""
+    cls = type(agent)
+    original = getattr(cls, name).fget
+    sub = type(f"{cls.__name__}{suffix}", (cls,), {name: property(lambda self: change(original(self)))})
+    return sub(**{f.name: getattr(agent, f.name) for f in dataclasses.fields(agent)})
+
+
 def with_fanout(agent, fanout: int):
     """``agent`` whose replay buffer's sum tree has fan-out ``fanout`` (everything else equal)."""
-    cls = type(agent)
-    buffer = cls.replay_buffer.fget
-    sub = type(f"{cls.__name__}Fanout{fanout}", (cls,),
-               {"replay_buffer": property(lambda self: dataclasses.replace(buffer(self), fanout=fanout))})
-    return sub(**{f.name: getattr(agent, f.name) for f in dataclasses.fields(agent)})
+    return _with_property(agent, "replay_buffer", f"Fanout{fanout}",
+                          lambda buffer: dataclasses.replace(buffer, fanout=fanout))
 
 
 def with_flat_adam(agent):
@@ -48,11 +54,8 @@ def with_flat_adam(agent):
     one fused Adam instead of one per parameter leaf; the same arithmetic, another state layout)."""
     import optax
 
-    cls = type(agent)
-    optimizers = cls.optimizers.fget
-    sub = type(f"{cls.__name__}FlatAdam", (cls,),
-               {"optimizers": property(lambda self: {k: optax.flatten(v) for k, v in optimizers(self).items()})})
-    return sub(**{f.name: getattr(agent, f.name) for f in dataclasses.fields(agent)})
+    return _with_property(agent, "optimizers", "FlatAdam",
+                          lambda optimizers: {k: optax.flatten(v) for k, v in optimizers.items()})
 
 
 @contextlib.contextmanager

@@ -787,7 +787,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from dmlac_jax.devices import configure_cpu_devices
 
-    try:  # before JAX's first computation: one CPU device per seed, as `dmlac-jax train` does
+    try:  # before JAX's first computation, as `dmlac-jax train` does (auto: cpu_devices_for(seeds))
         configure_cpu_devices(args.cpu_devices, args.seeds)
     except RuntimeError as e:
         print(f"error: --cpu-devices {args.cpu_devices}: {e}", file=sys.stderr)
