@@ -1,4 +1,4 @@
-"""Helpers shared by the benchmark scripts (``benchmarks/`` is not a package: the scripts put this
+"""Code shared by the benchmark scripts (``benchmarks/`` is not a package: the scripts put this
 folder on ``sys.path``)."""
 
 from __future__ import annotations
@@ -172,22 +172,24 @@ def filled_replay(agent, size: int | None = None, seed: int = 0):
     buffer = agent.replay_buffer
     obs_dim, act_dim = agent.obs_dim, len(agent.action_low)
     size = buffer.capacity if size is None else size
-    ks = jax.random.split(jax.random.PRNGKey(seed), 6)
     low = jnp.asarray(agent.action_low, jnp.float32)
     high = jnp.asarray(agent.action_high, jnp.float32)
-    batch = Transition(
-        obs=jax.random.normal(ks[0], (size, obs_dim), jnp.float32),
-        action=jax.random.uniform(ks[1], (size, act_dim), jnp.float32, low, high),
-        reward=jax.random.normal(ks[2], (size,), jnp.float32),
-        next_obs=jax.random.normal(ks[3], (size, obs_dim), jnp.float32),
-        terminated=jnp.zeros((size,), jnp.bool_),
-    )
-    priorities = None
-    if buffer.num_streams:
-        priorities = jax.random.uniform(ks[4], (size, buffer.num_streams), jnp.float32, 0.01, 1.0)
-    fill = jax.jit(lambda s, b, p: buffer.add_batch(s, b, priorities=p))
-    state = buffer.init(example_transition(obs_dim, act_dim))
-    return jax.block_until_ready(fill(state, batch, priorities))
+
+    def fill(key):  # one program: eager draws would compile one per shape
+        ks = jax.random.split(key, 6)
+        batch = Transition(
+            obs=jax.random.normal(ks[0], (size, obs_dim), jnp.float32),
+            action=jax.random.uniform(ks[1], (size, act_dim), jnp.float32, low, high),
+            reward=jax.random.normal(ks[2], (size,), jnp.float32),
+            next_obs=jax.random.normal(ks[3], (size, obs_dim), jnp.float32),
+            terminated=jnp.zeros((size,), jnp.bool_),
+        )
+        priorities = None
+        if buffer.num_streams:
+            priorities = jax.random.uniform(ks[4], (size, buffer.num_streams), jnp.float32, 0.01, 1.0)
+        return buffer.add_batch(buffer.init(example_transition(obs_dim, act_dim)), batch, priorities=priorities)
+
+    return jax.block_until_ready(jax.jit(fill)(jax.random.PRNGKey(seed)))
 
 
 def devices_arg(text: str) -> str | int:
@@ -213,7 +215,7 @@ def devices_for(devices: str | int, seeds: int) -> int:
     import jax
 
     from dmlac_jax.devices import cpu_devices_for
-    from dmlac_jax.train import seed_device_count
+    from dmlac_jax.training.sharding import seed_device_count
 
     if devices == "auto":
         return seed_device_count(seeds, cpu_devices_for(seeds))
@@ -226,8 +228,8 @@ def devices_for(devices: str | int, seeds: int) -> int:
 
 def seed_sharding(devices: int):
     """The seed axis sharded over the first ``devices`` devices, as ``train()`` shards it
-    (``dmlac_jax.train.sharding_over_seeds``); ``None`` for one device."""
-    from dmlac_jax.train import sharding_over_seeds
+    (``dmlac_jax.training.sharding.sharding_over_seeds``); ``None`` for one device."""
+    from dmlac_jax.training.sharding import sharding_over_seeds
 
     return sharding_over_seeds(devices)
 
@@ -237,21 +239,21 @@ def stack_seeds(tree, seeds: int):
     import jax
     import jax.numpy as jnp
 
-    return jax.tree.map(lambda x: jnp.stack([x] * seeds), tree)
+    return jax.jit(lambda t: jax.tree.map(lambda x: jnp.stack([x] * seeds), t))(tree)
 
 
-def vmapped_update(agent, seeds: int, options: dict[str, Any] | None = None, devices: int = 1):
+def vmapped_update(agent, seeds: int, devices: int = 1):
     """``(compiled, states, replays, keys)``: ``jax.jit(jax.vmap(agent.update))`` over ``seeds``
     fresh agents and copies of a replay filled to capacity (:func:`filled_replay`), state and
     replay donated as inside the training scan, the seeds sharded over ``devices`` devices
-    (:func:`seed_sharding`), compiled with the XLA ``options`` (``None``: those ``train()``
-    compiles its loop with, ``dmlac_jax.train.compiler_options``)."""
+    (:func:`seed_sharding`), compiled with the XLA options ``train()`` compiles its loop with
+    (``dmlac_jax.training.compile.compiler_options``)."""
     import jax
 
-    from dmlac_jax.train import compiler_options
+    from dmlac_jax.training.compile import compiler_options
 
     sharding = seed_sharding(devices)
-    states = jax.vmap(agent.init)(jax.random.split(jax.random.PRNGKey(0), seeds))
+    states = jax.jit(jax.vmap(agent.init))(jax.random.split(jax.random.PRNGKey(0), seeds))
     replays = stack_seeds(filled_replay(agent), seeds)
     keys = jax.random.split(jax.random.PRNGKey(1), seeds)
     if sharding is not None:
@@ -259,7 +261,7 @@ def vmapped_update(agent, seeds: int, options: dict[str, Any] | None = None, dev
     update = jax.jit(jax.vmap(agent.update), donate_argnums=(0, 1), in_shardings=sharding,
                      out_shardings=sharding)
     lowered = update.lower(states, replays, keys)
-    compiled = lowered.compile(compiler_options=compiler_options(agent.config) if options is None else options)
+    compiled = lowered.compile(compiler_options=compiler_options(agent.config))
     return compiled, states, replays, keys
 
 
@@ -278,22 +280,3 @@ def parse_set(items: list[str]) -> dict[str, Any]:
             out[k] = tuple(out[k])
     return out
 
-
-def time_interleaved(variants: dict[Any, list], rounds: int, warmup: int) -> dict[Any, list[float]]:
-    """Seconds per call of every variant ``[compiled, states, replays, keys]`` (as
-    :func:`vmapped_update` returns them), round by round, each round calling every variant once in
-    turn (so a noisy machine's drift is spread over all of them); the warm-up rounds are dropped.
-    The donated states and replays are fed back."""
-    import jax
-
-    times: dict[Any, list[float]] = {name: [] for name in variants}
-    for r in range(warmup + rounds):
-        for name, v in variants.items():
-            compiled, states, replays, keys = v
-            t = time.perf_counter()
-            states, replays, metrics = compiled(states, replays, keys)
-            jax.block_until_ready(metrics)
-            if r >= warmup:
-                times[name].append(time.perf_counter() - t)
-            v[1], v[2] = states, replays
-    return times

@@ -183,7 +183,7 @@ def _worker_ours(spec: dict[str, Any]) -> dict[str, Any]:
     import numpy as np
 
     from dmlac_jax import train
-    from dmlac_jax.train import build_env, make_components
+    from dmlac_jax.training.setup import build_env, make_components
 
     config = _ours_config(spec)
     first = train(config)  # compiles; its run is the untimed warm-up
@@ -313,7 +313,7 @@ def _worker_rejax(spec: dict[str, Any]) -> dict[str, Any]:
     t = time.perf_counter()
     # Compiled with the XLA options our train() compiles its loop with, so both sides get the same compiler.
     from dmlac_jax import Config
-    from dmlac_jax.train import compiler_options
+    from dmlac_jax.training.compile import compiler_options
 
     compiled = train_fn.lower(ts).compile(compiler_options=compiler_options(Config()))
     compile_s = time.perf_counter() - t
@@ -509,7 +509,7 @@ def notes(sizes: dict[str, Any]) -> list[str]:
         "Timing: ours = run_seconds of one dmlac_jax.train() call (one chunk; includes fetching the "
         "step logs), the first call's compile_seconds as compile s; rejax = one call of the program "
         "compiled by jax.jit(algo.train, donate).lower(state).compile(compiler_options=...) with the XLA "
-        "options our train() uses (dmlac_jax.train.compiler_options: xla_cpu_prefer_vector_width=512) "
+        "options our train() uses (dmlac_jax.training.compile.compiler_options: xla_cpu_prefer_vector_width=512) "
         "(compile s) on the previous "
         "run's state (algo.train(train_state=...)), with block_until_ready. ms/update/seed = 1000 / "
         "updates/s, amortised over everything a step does.",

@@ -73,10 +73,13 @@ def analytic_table(config, obs_dim: int, action_dim: int) -> tuple[str, dict[str
 # --------------------------------------------------------------------------- (b) matmul rates
 
 
-def _rand(key, shape):
-    import jax
+def _rand(seed: int, shape):
+    """Standard-normal float32 operands, drawn with numpy (an eager ``jax.random`` draw would
+    compile a program for every new shape)."""
+    import jax.numpy as jnp
+    import numpy as np
 
-    return jax.random.normal(key, shape, jax.numpy.float32)
+    return jnp.asarray(np.random.default_rng(seed).standard_normal(shape, dtype=np.float32))
 
 
 def hot_product_fn(m: int, k: int, n: int, seeds: int = 1, reps: int = 20, devices: int = 1):
@@ -88,10 +91,11 @@ def hot_product_fn(m: int, k: int, n: int, seeds: int = 1, reps: int = 20, devic
     loop."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
-    ka, kb = jax.random.split(jax.random.PRNGKey(m * 7919 + k * 31 + n))
-    a, b = _rand(ka, (seeds, m, k)), _rand(kb, (seeds, k, n))
-    c = jnp.zeros((seeds, m, n), jnp.float32)
+    seed = m * 7919 + k * 31 + n
+    a, b = _rand(2 * seed, (seeds, m, k)), _rand(2 * seed + 1, (seeds, k, n))
+    c = jnp.asarray(np.zeros((seeds, m, n), np.float32))
     sharding = C.seed_sharding(devices)
     if sharding is not None:
         a, b, c = jax.device_put((a, b, c), sharding)
@@ -147,8 +151,7 @@ def reference_matmul(calls: int, size: int = 1024) -> dict[str, Any]:
     import jax
     import jax.numpy as jnp
 
-    ka, kb = jax.random.split(jax.random.PRNGKey(1))
-    a, b = _rand(ka, (size, size)), _rand(kb, (size, size))
+    a, b = _rand(1, (size, size)), _rand(2, (size, size))
     f = jax.jit(jnp.dot)
     times = C.time_calls(lambda: jax.block_until_ready(f(a, b)), calls, warmup=2)
     t = C.median(times)
@@ -165,7 +168,7 @@ def build_update(config, obs_dim: int, action_dim: int, seeds: int = 1, devices:
     import jax
 
     from dmlac_jax.agents import make_agent
-    from dmlac_jax.train import compiler_options
+    from dmlac_jax.training.compile import compiler_options
 
     low = [-1.0] * action_dim
     high = [1.0] * action_dim

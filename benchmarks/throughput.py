@@ -55,8 +55,9 @@ def _worker_jax(spec: dict[str, Any]) -> dict[str, Any]:
     import jax.numpy as jnp
     import numpy as np
 
-    from dmlac_jax.train import (_seed_keys, build_env, compiled_chunk_runner, init_loop_state, make_components,
-                                 seed_sharding)
+    from dmlac_jax.training.compile import compiled_chunk_runner
+    from dmlac_jax.training.setup import build_env, init_loop_state, make_components, seed_keys
+    from dmlac_jax.training.sharding import seed_sharding
 
     steps, repeats, n = spec["steps"], spec["repeats"], spec["num_seeds"]
     config = C.thesis_config(spec["algo"], spec["env"], num_seeds=n, learning_starts=1,
@@ -68,7 +69,7 @@ def _worker_jax(spec: dict[str, Any]) -> dict[str, Any]:
 
     sharding = seed_sharding(config)  # as train() shards the seeds
     t = time.perf_counter()
-    states = jax.jit(jax.vmap(lambda k: init_loop_state(parts, env, k)), out_shardings=sharding)(_seed_keys(config))
+    states = jax.jit(jax.vmap(lambda k: init_loop_state(parts, env, k)), out_shardings=sharding)(seed_keys(config))
     states = jax.block_until_ready(states)
     init_s = time.perf_counter() - t
 

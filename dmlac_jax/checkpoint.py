@@ -51,9 +51,23 @@ def save(directory: str, config: Config, state: Any, step: int, logs: dict[str, 
     return path(directory)
 
 
+class CheckpointDamaged(ValueError):
+    """The checkpoint file cannot be read (truncated or corrupt)."""
+
+
 def _read(directory: str) -> dict:
-    with open(path(directory), "rb") as f:
-        return serialization.msgpack_restore(f.read())
+    file = path(directory)
+    with open(file, "rb") as f:
+        data = f.read()
+    try:
+        payload = serialization.msgpack_restore(data)
+        if not isinstance(payload, dict) or not {"config", "step", "state"} <= set(payload):
+            raise ValueError("not a dmlac_jax checkpoint")
+        return payload
+    except Exception as e:  # noqa: BLE001 — msgpack raises several types for damaged data
+        raise CheckpointDamaged(
+            f"checkpoint file {file!r} is damaged ({type(e).__name__}: {e}; {len(data)} bytes); start afresh "
+            "with --no-resume (resume=False in Python), which overwrites it, or use another directory") from None
 
 
 def read_config(directory: str) -> Config:

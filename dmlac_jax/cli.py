@@ -196,7 +196,7 @@ def cmd_train(args) -> int:
     except (ValueError, RuntimeError) as e:
         raise ValueError(f"--cpu-devices {args.cpu_devices}: {e}") from None
     from dmlac_jax.results_io import CHECKPOINT_DIR, save_run
-    from dmlac_jax.train import TrainingDiverged, train
+    from dmlac_jax.training import EnvironmentFailed, TrainingDiverged, train
 
     out = args.out
     checkpoint_dir = os.path.join(out, CHECKPOINT_DIR)
@@ -206,7 +206,7 @@ def cmd_train(args) -> int:
         print(f"resuming from {checkpoint_dir} at step {start}/{config.total_steps}", file=sys.stderr)
     try:
         result = train(config, checkpoint_dir=checkpoint_dir, resume=resume)
-    except TrainingDiverged as e:
+    except (TrainingDiverged, EnvironmentFailed) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
@@ -217,8 +217,16 @@ def cmd_train(args) -> int:
         s = json.load(f)
     sps = s["steps_per_second"]
     print(f"{s['label']} on {config.env}: {s['num_seeds']} seed(s) x {s['total_steps']} steps")
-    print(f"final cumulative reward: mean {_fmt_num(s['final_cumulative_reward_mean'])}  "
-          f"min {_fmt_num(s['final_cumulative_reward_min'])}  max {_fmt_num(s['final_cumulative_reward_max'])}")
+    final = result.cumulative_rewards[:, -1]
+    print("final cumulative reward per seed: " + "  ".join(_fmt_num(x) for x in final)
+          + (f"  (mean {_fmt_num(final.mean())})" if len(final) > 1 else ""))
+    if result.config.eval_every and len(result.evaluations.get("step", ())):
+        last = result.evaluations["returns"][:, -1]
+        print(f"last evaluation (step {int(result.evaluations['step'][-1])}) per seed: "
+              + "  ".join(_fmt_num(x) for x in last))
+    print(f"updates: {result.updates} per seed (U={config.updates_per_step} at each of "
+          f"{result.update_steps} steps from learning_starts={config.learning_starts})"
+          + ("  -- no update ran: total_steps <= learning_starts" if result.updates == 0 else ""))
     print(f"compile {s['compile_seconds']:.1f} s, run {s['run_seconds']:.1f} s"
           + (f", {sps:.0f} steps/s ({s['seed_steps_per_second']:.0f} seed-steps/s)" if sps else "")
           + f", seeds on {s['devices']} device(s)")
@@ -238,8 +246,8 @@ def _unique_labels(labels: list[str], dirs: list[str]) -> list[str]:
 
 
 def cmd_plot(args) -> int:
-    from dmlac_jax.plotting import plot_cumulative, plot_episode_returns
-    from dmlac_jax.results_io import load_run
+    from dmlac_jax.plotting import plot_episode_returns
+    from dmlac_jax.results_io import load_run, plot_cumulative_curves
 
     runs = [load_run(d) for d in args.run_dirs]
     if args.labels is not None:
@@ -251,9 +259,10 @@ def cmd_plot(args) -> int:
     if args.what == "episodes":
         plot_episode_returns([(lab, r.episode_returns) for lab, r in zip(labels, runs)], args.out, title=args.title)
     else:
-        plot_cumulative([(lab, r.cumulative_rewards) for lab, r in zip(labels, runs)], args.out, title=args.title)
+        plot_cumulative_curves([(lab, r.curve_steps, r.curve) for lab, r in zip(labels, runs)], args.out,
+                               title=args.title)
     for lab, r in zip(labels, runs):
-        final = r.cumulative_rewards[:, -1] if r.cumulative_rewards.size else []
+        final = r.final_cumulative_reward
         if len(final):
             print(f"{lab}: {r.num_seeds} seed(s), final cumulative reward mean {_fmt_num(final.mean())} "
                   f"[{_fmt_num(final.min())}, {_fmt_num(final.max())}]")
@@ -268,7 +277,7 @@ def cmd_evaluate(args) -> int:
 
     from dmlac_jax.results_io import CHECKPOINT_DIR, CONFIG_FILE
     from dmlac_jax.evaluation import evaluate
-    from dmlac_jax.train import load_result
+    from dmlac_jax.training import load_result
 
     config_path = os.path.join(args.run_dir, CONFIG_FILE)
     checkpoint_dir = os.path.join(args.run_dir, CHECKPOINT_DIR)

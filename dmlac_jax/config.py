@@ -19,7 +19,7 @@ ALGOS = ("dmlac", "ddpg")
 REPLAYS = ("prioritized", "uniform")
 NEW_PRIORITIES = ("max", "error")
 TD_PRIORITIES = ("abs", "clipped")
-TIME_LIMITS = ("none", "standard")
+TIME_LIMITS = ("auto", "none", "standard")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,7 +32,9 @@ class Config:
     total_steps: int = 2_500
     num_seeds: int = 1
     seed: int = 0
-    time_limit: str = "none"  # "none": one continuing trajectory (the thesis); "standard": Gymnasium's
+    # "standard": the env's own episode limit (Gymnasium's, e.g. Pendulum 200, MountainCar 999,
+    # Reacher 50); "none": one continuing trajectory (the thesis presets); "auto" = "standard".
+    time_limit: str = "auto"
 
     # Learning (Algorithm 1).
     batch_size: int = 256
@@ -129,6 +131,11 @@ class Config:
     def replace(self, **changes: Any) -> "Config":
         _check_field_names(changes)
         return dataclasses.replace(self, **changes)
+
+    @property
+    def effective_time_limit(self) -> str:
+        """``"none"`` or ``"standard"``: what ``time_limit`` means (``"auto"`` is ``"standard"``)."""
+        return "standard" if self.time_limit == "auto" else self.time_limit
 
     @property
     def schedule_horizon(self) -> int:

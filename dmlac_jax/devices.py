@@ -1,14 +1,11 @@
 """Devices for the seed axis: splitting a CPU host into several XLA devices.
 
-``train`` shards its seeds over ``jax.devices()`` (:func:`dmlac_jax.train.seed_sharding`). On a
+``train`` shards its seeds over ``jax.devices()`` (:func:`dmlac_jax.training.sharding.seed_sharding`). On a
 GPU each seed shard gets its own accelerator. On a CPU, JAX shows one device by default, and one
 program runs every seed vmapped. The same host split into several CPU devices
-(``jax_num_cpu_devices``) runs one program per device concurrently (most likely filling the gaps
-between one program's many small kernels; not measured directly): on this project's 2-core machine, 5 Pendulum seeds
-on 5 CPU devices took 0.71x (DMLAC) and 0.77x (DDPG) the time per update of the same 5 seeds on
-one device, and 10 seeds on 5 devices 0.59x (``docs/PERFORMANCE.md``, each count in its own
-process). The results are the same to float rounding, which a long run amplifies like any other
-change of summation order.
+(``jax_num_cpu_devices``) runs one program per device concurrently, which is faster for several
+seeds; ``docs/PERFORMANCE.md`` has the measurements. The results are the same to float rounding,
+which a long run amplifies like any other change of summation order.
 
 JAX fixes its devices when it initialises its backends, at the first computation, so
 :func:`use_cpu_devices` must run before that: right after the imports, as the command line does.
@@ -21,9 +18,8 @@ import re
 
 import jax
 
-# Devices per core that cpu_devices_for aims at. On 2 cores (docs/PERFORMANCE.md, one process per
-# count): 10 seeds ran fastest on 2 or 5 devices (0.60x one device; 10 devices 0.73x), 32 seeds on
-# 4 or 8 (0.70x, 0.68x; 32 devices 0.80x), 5 seeds on 5 (0.71x; no count between 1 and 5 divides 5).
+# Devices per core that cpu_devices_for aims at. On a 2-core host it picks the fastest count measured
+# for 5 and 10 seeds and one close to it for 32 (docs/PERFORMANCE.md, "Seeds on CPU devices").
 DEVICES_PER_CORE = 2
 
 _XLA_FLAG = re.compile(r"--xla_force_host_platform_device_count=(\d+)")

@@ -31,9 +31,9 @@ def elu(x: jax.Array) -> jax.Array:
     """ELU (alpha = 1): ``x`` for ``x > 0``, ``exp(x) - 1`` otherwise; the derivative
     ``min(elu(x), 0) + 1`` (``1`` for ``x > 0``, ``exp(x)`` otherwise).
 
-    The same function as ``jax.nn.elu`` to float32 rounding, about twice as fast forward and
-    backward on CPU: ``exp`` is cheaper than ``expm1``, and the derivative is a function of the
-    output alone, so the backward pass neither recomputes an exponential nor keeps the input."""
+    The same function as ``jax.nn.elu`` to float32 rounding, cheaper forward and backward on CPU:
+    ``exp`` is cheaper than ``expm1``, and the derivative is a function of the output alone, so the
+    backward pass neither recomputes an exponential nor keeps the input."""
     return jnp.where(x > 0, x, jnp.exp(jnp.minimum(x, 0.0)) - 1.0)
 
 
@@ -52,10 +52,10 @@ def dense_product(x: jax.Array, kernel: jax.Array) -> jax.Array:
     is computed: as one ``x^T g`` product ``[I, O]`` that contracts the flattened leading
     dimensions. JAX's own transpose rule gives ``g^T x``, an ``[O, I]`` product, then a
     transpose. Both are the same sums (up to float rounding). XLA:CPU keeps JAX's order under
-    ``vmap`` and runs it ~10x slower when ``I`` is narrow: the layers with a 3-wide input (the
-    first layers of the policy and of V, the models' state embeddings), whose ``[O, 3]`` product
-    has a 3-wide minor dimension. The gradient of ``x`` is ``g kernel^T``, as in JAX. The
-    measured effect is in docs/PERFORMANCE.md, item 11."""
+    ``vmap`` and runs it slowly when ``I`` is narrow: the layers with a 3-wide input (the first
+    layers of the policy and of V, the models' state embeddings), whose ``[O, 3]`` product has a
+    3-wide minor dimension. The gradient of ``x`` is ``g kernel^T``, as in JAX. Timings are in
+    docs/PERFORMANCE.md ("Kernel gradients as one x^T g product")."""
     return jax.lax.dot_general(x, kernel, (((x.ndim - 1,), (0,)), ((), ())))
 
 

@@ -53,16 +53,21 @@ def _as_2d(values) -> np.ndarray:
 
 def plot_curves(runs: Sequence[tuple[str, np.ndarray]], path: str, *, title: str | None = None,
                 xlabel: str = "environment step", ylabel: str = "value", x_start: int = 1,
-                band: bool = True) -> str:
+                band: bool = True, xs: Sequence[np.ndarray] | None = None) -> str:
     """Mean over seeds (line) and min-max over seeds (band) of each ``[num_seeds, T]`` array.
 
-    ``x`` runs from ``x_start`` to ``x_start + T - 1``. NaNs (e.g. losses before learning starts)
-    are ignored per step; steps where every seed is NaN are left blank.
+    ``x`` runs from ``x_start`` to ``x_start + T - 1``, or is ``xs[i]`` (``[T]``) for run ``i``
+    (e.g. a downsampled curve's steps). NaNs (e.g. losses before learning starts) are ignored per
+    step; steps where every seed is NaN are left blank.
     """
+    if xs is not None and len(xs) != len(runs):
+        raise ValueError(f"xs has {len(xs)} entries for {len(runs)} runs")
     fig, ax = _new_axes(title, xlabel, ylabel)
     for i, (label, values) in enumerate(runs):
         a = _as_2d(values)
-        x = np.arange(x_start, x_start + a.shape[1])
+        x = np.arange(x_start, x_start + a.shape[1]) if xs is None else np.asarray(xs[i])
+        if x.shape != (a.shape[1],):
+            raise ValueError(f"run {label!r}: x has shape {x.shape} for {a.shape[1]} values per seed")
         color = f"C{i % 10}"
         with warnings.catch_warnings():  # 'All-NaN slice' where no seed has a value yet
             warnings.simplefilter("ignore", RuntimeWarning)

@@ -6,15 +6,21 @@ Only the module-scoped ``run_dir`` fixture trains (the JAX compile dominates the
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import os
 
+import jax
 import numpy as np
 import pytest
 
 from dmlac_jax.cli import OverrideError, main, parse_overrides, parse_value
 from dmlac_jax.config import Config
 from dmlac_jax.results_io import load_run, run_label
+
+# The in-process CLI runs here meet a started JAX, as any caller after its first computation does
+# (``--cpu-devices auto`` then keeps its devices, and an explicit other count is refused).
+jax.devices()
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 STEPS, SEEDS = 60, 2
@@ -124,9 +130,9 @@ def run_dir(tmp_path_factory):
 
 
 def test_train_writes_run_directory(run_dir, capsys):
-    for name in ("config.json", "rewards.csv", "episodes.csv", "metrics.csv", "summary.json",
-                 "cumulative_reward.png", "checkpoint/checkpoint.msgpack"):
-        assert os.path.isfile(os.path.join(run_dir, name)), name
+    assert sorted(os.listdir(run_dir)) == ["checkpoint", "config.json", "cumulative_reward.csv", "cumulative_reward.png",
+                                           "episodes.csv", "metrics.csv.gz", "rewards.csv.gz", "summary.json"]
+    assert os.path.isfile(os.path.join(run_dir, "checkpoint", "checkpoint.msgpack"))
     assert_png(os.path.join(run_dir, "cumulative_reward.png"))
 
     with open(os.path.join(run_dir, "config.json")) as f:
@@ -134,7 +140,7 @@ def test_train_writes_run_directory(run_dir, capsys):
     assert (config.total_steps, config.num_seeds, config.policy_hidden, config.sa_hidden) == (STEPS, SEEDS, (16, 16), (16,))
     assert config.env == "pendulum" and not config.progress
 
-    with open(os.path.join(run_dir, "rewards.csv"), newline="") as f:
+    with gzip.open(os.path.join(run_dir, "rewards.csv.gz"), "rt", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == STEPS * SEEDS
     summary = json.load(open(os.path.join(run_dir, "summary.json")))

@@ -347,6 +347,7 @@ def brax_reacher():
     return env, fixed, plain, fixed_out
 
 
+@pytest.mark.slow
 def test_brax_reacher_steps(brax_reacher):
     env, _, (obs0, _, ts), _ = brax_reacher
     spec = env.spec
@@ -361,6 +362,7 @@ def test_brax_reacher_steps(brax_reacher):
     assert np.linalg.norm(obs0[4:6]) <= 0.2 + 1e-6  # Brax's random target
 
 
+@pytest.mark.slow
 def test_brax_fixed_target_reacher(brax_reacher):
     _, fixed, _, (obs0, _, ts) = brax_reacher
     np.testing.assert_allclose(obs0[:, 4:6], np.broadcast_to(BRAX_TARGET, (3, 2)), atol=1e-6)

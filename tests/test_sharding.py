@@ -22,7 +22,7 @@ SCRIPT = textwrap.dedent("""
     if not os.environ.get("XLA_FLAGS"):
         with pytest.raises(RuntimeError, match="already runs with 4 CPU device"):
             use_cpu_devices(2)
-    from dmlac_jax.train import seed_sharding
+    from dmlac_jax.training.sharding import seed_sharding
     c = Config.preset("pendulum", policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,),
                       batch_size=16, updates_per_step=2, learning_starts=10, replay_capacity=500,
                       total_steps=40, chunk_size=20, num_seeds=4, progress=False)
@@ -41,6 +41,7 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("xla_flags", ["", "--xla_force_host_platform_device_count=4"],
                          ids=["use_cpu_devices", "XLA_FLAGS"])
 def test_seed_sharding_over_four_cpu_devices_matches_one_device(xla_flags):
@@ -82,6 +83,7 @@ def test_use_cpu_devices_rejects_bad_counts_and_late_changes(monkeypatch):
     assert use_cpu_devices(3) == 6
 
 
+@pytest.mark.slow
 def test_command_line_splits_the_cpu_before_jax_starts(tmp_path):
     """``dmlac-jax train --seeds 2`` in a fresh process: ``--cpu-devices auto`` gives 2 CPU devices
     (``cpu_devices_for(2)`` on any machine), and the run records them."""
@@ -119,6 +121,7 @@ MULTIPROCESS_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_two_processes_after_distributed_initialize_match_one_process(tmp_path):
     """The multi-host path on one machine: two processes joined by ``jax.distributed.initialize``
     (one CPU device each, gloo collectives) shard 2 seeds over both devices; each process gets the

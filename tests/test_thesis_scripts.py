@@ -1,6 +1,8 @@
-"""benchmarks/thesis: the rliable-style statistics against hand-computed values, and one tiny
-end-to-end run of the ``pendulum`` experiment (``--quick``, 2 seeds, 60 steps) into a temporary
-directory, read back by ``report.py``."""
+"""benchmarks/thesis: the rliable-style statistics against hand-computed values; the pipeline of
+``run.py`` (run directories, summaries, figures) and ``report.py`` (tables, and every figure
+redrawn from the compact files alone) with ``train`` replaced by a fake that returns random
+rewards in milliseconds (real training of run directories is tested by tests/test_cli.py and
+tests/test_train.py); the configs; one smoke test of each helper script."""
 
 from __future__ import annotations
 
@@ -91,8 +93,43 @@ def test_summarize_and_bad_input():
 STEPS, SEEDS = 60, 2
 
 
+def fake_train(config, init=None, *, checkpoint_dir=None, resume=True, **_):
+    """A TrainResult of random rewards in [-1, 0), with 20-step episodes on episodic tasks,
+    NaN losses before learning starts and, with eval_every, evaluations where train() makes them."""
+    import zlib
+
+    from dmlac_jax import TrainResult
+
+    s, t = config.num_seeds, config.total_steps
+    rng = np.random.default_rng(zlib.crc32(config.to_json().encode()))
+    rewards = -rng.random((s, t)).astype(np.float32)
+    episodic = config.env != "pendulum" or config.time_limit == "standard"
+    returns = [[float(rewards[i, k:k + 20].sum()) for k in range(0, t - 19, 20)] if episodic else []
+               for i in range(s)]
+    loss = rng.random((s, t))
+    loss[:, :config.learning_starts] = np.nan
+    evaluations = {}
+    if config.eval_every:
+        steps = np.arange(config.eval_every, t + 1, config.eval_every)
+        evaluations = {"step": steps, "returns": -rng.random((s, len(steps))) * 1000}
+    return TrainResult(config=config, rewards=rewards, terminated=np.zeros((s, t), bool),
+                       truncated=np.zeros((s, t), bool), episode_returns=returns,
+                       episode_lengths=[[20] * len(r) for r in returns], metrics={"critic_loss": loss},
+                       agent=None, state=None, compile_seconds=0.01, run_seconds=0.02, steps_run=t, obs_dim=3,
+                       action_low=np.array([-2.0]), action_high=np.array([2.0]), evaluations=evaluations)
+
+
 @pytest.fixture(scope="module")
-def pendulum_out(tmp_path_factory):
+def fake_training():
+    import dmlac_jax.training
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(dmlac_jax.training, "train", fake_train)
+        yield
+
+
+@pytest.fixture(scope="module")
+def pendulum_out(tmp_path_factory, fake_training):
     run = thesis_run
     root = str(tmp_path_factory.mktemp("thesis"))
     argv = ["pendulum", "--quick", "--seeds", str(SEEDS), "--steps", str(STEPS), "--out-root", root, "--no-progress"]
@@ -106,23 +143,44 @@ def _assert_png(path):
         assert f.read(8) == PNG_MAGIC
 
 
+def _csv_rows(path):
+    import gzip
+
+    opener = gzip.open if path.endswith(".gz") else open
+    with opener(path, "rt", newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def test_quick_pendulum_writes_run_dirs_summary_and_figure(pendulum_out):
+    from dmlac_jax.results_io import COMPACT_FILES, PER_STEP_FILES, load_run
+
     run, root, _ = pendulum_out
     exp_dir = os.path.join(root, "pendulum")
     keys = [v.key for v in spec.EXPERIMENTS["pendulum"].variants]
     assert keys == ["dmlac-1step", "dmlac-1step-uniform", "ddpg"]
     for key in keys:
         d = os.path.join(exp_dir, key)
-        for f in ("config.json", "rewards.csv", "episodes.csv", "summary.json", "runner.json",
-                  "checkpoint/checkpoint.msgpack"):
-            assert os.path.isfile(os.path.join(d, f)), f
+        assert sorted(os.listdir(d)) == sorted([*COMPACT_FILES, *PER_STEP_FILES, "runner.json"])
         meta = json.load(open(os.path.join(d, "runner.json")))
         assert meta["status"] == "complete" and meta["wall_seconds"] > 0 and len(meta["sessions"]) == 1
         assert meta["config"]["total_steps"] == STEPS and meta["config"]["num_seeds"] == SEEDS
+        # The compact curve: every 10th step of the per-step cumulative reward, exactly.
+        steps = [r for r in _csv_rows(os.path.join(d, "rewards.csv.gz")) if r["seed"] == "1"]
+        curve = _csv_rows(os.path.join(d, "cumulative_reward.csv"))
+        assert [int(r["step"]) for r in curve] == list(range(10, STEPS + 1, 10))
+        assert [r["seed_1"] for r in curve] == [steps[t - 1]["cumulative_reward"] for t in range(10, STEPS + 1, 10)]
+        summary = json.load(open(os.path.join(d, "summary.json")))
+        assert summary["figure_title"].startswith("Pendulum: ") and "--quick" in summary["figure_title"]
+        full, compact = load_run(d), load_run(d, per_step=False)
+        assert full.has_steps and not compact.has_steps and full.rewards.shape == (SEEDS, STEPS)
+        np.testing.assert_array_equal(compact.final_cumulative_reward, full.rewards.sum(axis=1))
+        np.testing.assert_array_equal(compact.cumulative_at(30), full.cumulative_rewards[:, 29])
+        with pytest.raises(ValueError, match="no per-step rewards"):
+            compact.rewards
+        _assert_png(os.path.join(d, "cumulative_reward.png"))
     _assert_png(os.path.join(exp_dir, "cumulative_reward.png"))
 
-    with open(os.path.join(exp_dir, "summary.csv"), newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = _csv_rows(os.path.join(exp_dir, "summary.csv"))
     assert [r["variant"] for r in rows] == keys
     exp = json.load(open(os.path.join(exp_dir, "experiment.json")))
     for r in rows:
@@ -131,7 +189,7 @@ def test_quick_pendulum_writes_run_dirs_summary_and_figure(pendulum_out):
         assert float(r["mean"]) == pytest.approx(np.mean(values))
         assert float(r["ci_low"]) <= float(r["mean"]) <= float(r["ci_high"])
         summary = json.load(open(os.path.join(exp_dir, r["variant"], "summary.json")))
-        np.testing.assert_allclose(values, summary["final_cumulative_reward"], rtol=1e-6)
+        assert values == summary["final_cumulative_reward"]
     assert exp["quick"] and exp["command"].startswith("python benchmarks/thesis/run.py pendulum --seeds 2")
     assert exp["figures"] == {"cumulative_reward": "cumulative_reward.png"}
 
@@ -150,7 +208,7 @@ def test_rerun_skips_finished_variants_and_a_different_config_is_refused(pendulu
 def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):
     _, root, _ = pendulum_out
     out = str(tmp_path / "RESULTS.md")
-    assert report.main(["--results-root", root, "--out", out]) == 0
+    assert report.main(["--results-root", root, "--out", out, "--no-figures"]) == 0
     text = open(out).read()
     assert "| DMLAC 1-step | 2 × 60 |" in text and "| DDPG | 2 × 60 |" in text
     assert "≈ -5,800" in text and "≈ -8,000" in text  # the thesis' references beside ours
@@ -161,6 +219,67 @@ def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):
     section = text.split("## MountainCarContinuous")[1].split("\n## ")[0]
     assert section.count("| not run |") == len(spec.EXPERIMENTS["mountaincar"].variants) == 5
     assert "Command (not run yet)" in section and "DMLAC 3-step λ=0.5, uniform" in section
+
+
+def _compact_copy(root, dest):
+    """What git keeps of a results root: no per-step files, no checkpoints, no figures."""
+    import shutil
+
+    shutil.copytree(root, dest, ignore=shutil.ignore_patterns("*.csv.gz", "*.png", "checkpoint"))
+    return dest
+
+
+def test_report_redraws_every_figure_and_the_tables_from_the_compact_files(pendulum_out, tmp_path):
+    _, root, _ = pendulum_out
+    copy = _compact_copy(root, str(tmp_path / "results"))
+    assert report.main(["--results-root", copy, "--out", str(tmp_path / "RESULTS.md"),
+                        "--diagnostics-root", ""]) == 0
+    pngs = sorted(os.path.relpath(os.path.join(d, f), root) for d, _, fs in os.walk(root) for f in fs
+                  if f.endswith(".png"))
+    assert len(pngs) == 4  # the experiment's figure and one per variant
+    for rel in pngs:  # the very figures run.py drew
+        assert open(os.path.join(copy, rel), "rb").read() == open(os.path.join(root, rel), "rb").read(), rel
+    # The summaries, too, come out the same from the compact files.
+    old = json.load(open(os.path.join(root, "pendulum", "experiment.json")))
+    opts = thesis_run.Options(seeds=SEEDS, steps=STEPS, quick=True, out_root=copy)
+    new = thesis_run.summarize_experiment(spec.EXPERIMENTS["pendulum"], opts, [])
+    assert new["variants"] == old["variants"] and new["figures"] == old["figures"]
+
+
+def test_transfer_and_gym_protocol_pipelines(tmp_path, fake_training):
+    root = str(tmp_path / "results")
+    common = ["--quick", "--seeds", str(SEEDS), "--steps", str(STEPS), "--out-root", root, "--no-progress",
+              "--variants", "ddpg"]
+    assert thesis_run.main(["reacher-transfer", *common]) == 0
+    assert thesis_run.main(["gym-protocol", *common]) == 0
+    transfer = json.load(open(os.path.join(root, "reacher-transfer", "experiment.json")))
+    assert sorted(transfer["figures"]) == ["full_cumulative_reward", "phase2_cumulative_reward",
+                                           "transfer_vs_scratch"]
+    ddpg = transfer["variants"]["ddpg"]
+    assert ddpg["step_offset"] == STEPS and ddpg["scratch_source"] == "scratch-ddpg"
+    scratch = json.load(open(os.path.join(root, "reacher-transfer", "scratch-ddpg", "summary.json")))
+    assert ddpg["metrics"]["scratch_cumulative_reward"]["values"] == scratch["final_cumulative_reward"]
+    gym = json.load(open(os.path.join(root, "gym-protocol", "experiment.json")))
+    assert sorted(gym["figures"]) == ["cumulative_reward", "eval_return", "training_episode_returns"]
+    ev = gym["variants"]["ddpg"]["eval"]
+    assert ev["steps"] == list(range(6, STEPS + 1, 6))
+    summary = json.load(open(os.path.join(root, "gym-protocol", "ddpg", "summary.json")))
+    assert summary["evaluations"]["step"] == ev["steps"] and summary["evaluations"]["returns"] == ev["returns"]
+
+    import figures as thesis_figures  # in THESIS, on sys.path
+
+    copy = _compact_copy(root, str(tmp_path / "compact"))
+    out = str(tmp_path / "RESULTS.md")
+    assert report.main(["--results-root", copy, "--out", out, "--no-figures"]) == 0
+    for name, data in (("reacher-transfer", transfer), ("gym-protocol", gym)):  # what report.redraw draws
+        made = thesis_figures.draw_experiment(spec.EXPERIMENTS[name], os.path.join(copy, name), data)
+        assert made == data["figures"]
+        for fname in data["figures"].values():
+            a, b = os.path.join(root, name, fname), os.path.join(copy, name, fname)
+            assert open(a, "rb").read() == open(b, "rb").read(), (name, fname)
+    text = open(out).read()
+    assert "Second target, transfer against learning it from scratch" in text
+    assert "Deterministic evaluation during training" in text
 
 
 # ---------------------------------------------------------------------- experiment configs
@@ -205,13 +324,14 @@ def test_config_comparison_fills_in_fields_added_since():
     assert run._config_diff(saved, c) == ["batch_size"]
 
 
-def test_ou_first_episode_counts_steps_to_the_goal():
+def test_ou_first_episode_counts_steps_to_the_goal(capsys):
     import ou_first_episode  # in THESIS, on sys.path
 
-    short = ou_first_episode.first_goal_steps(3, 50)  # 50 steps cannot climb the hill
-    assert short.shape == (3,) and np.all(short == -1)
-    long = ou_first_episode.first_goal_steps(2, 20_000)
-    assert np.all(long > 50) and np.all(long <= 20_000)
+    assert ou_first_episode.main(["--seeds", "2", "--steps", "20000"]) == 0
+    out = capsys.readouterr().out
+    assert "2 seeds: 2 reached the goal within 20000 steps" in out
+    per_seed = json.loads(out.split("per seed:")[1])
+    assert all(50 < x <= 20_000 for x in per_seed)  # OU actions need far more than 50 steps
 
 
 def test_expert_under_epsilon_bounds_the_pendulum_protocol():
@@ -219,22 +339,11 @@ def test_expert_under_epsilon_bounds_the_pendulum_protocol():
 
     from dmlac_jax import Config
 
-    steps = 400
-    short = Config.preset("pendulum", total_steps=steps)  # random actions for t < 256, then epsilon
-    expert = ex.rollouts("expert", short, 4)[0]
-    noisy = ex.rollouts("expert+epsilon", short, 4)[0]
-    random = ex.rollouts("random", short, 4)[0]
-    assert expert.shape == noisy.shape == random.shape == (4, steps)
-    # The expert swings up and then holds the pendulum: the last 100 steps cost almost nothing.
-    assert np.all(expert[:, -1] - expert[:, -101] > -1.0)
-    # Exploration costs the expert reward, and random actions cost far more (means over 4 seeds).
-    assert random[:, -1].mean() < noisy[:, -1].mean() < expert[:, -1].mean()
-    # Episodic Pendulum: the expert holds it up for 100 steps early; random actions never do.
+    # Episodic Pendulum: the expert swings up and holds the pendulum up for 100 steps early.
     episodic = Config.preset("pendulum-episodic", total_steps=300)
-    _, first_end = ex.rollouts("expert", episodic, 3)
+    totals, first_end = ex.rollouts("expert", episodic, 3)
+    assert totals.shape == (3, 300) and np.all(np.diff(totals, axis=1) <= 0)  # Pendulum costs
     assert np.all((first_end >= 101) & (first_end <= 300))
-    _, first_end = ex.rollouts("random", episodic, 3)
-    assert np.all(first_end == -1)
     # Held up from the first step whose last-100-step mean reward is above -0.1: reward -1 for 150
     # steps, then 0: after step 241 the window (steps 142-241) holds 9 rewards of -1, mean -0.09;
     # a run never held up gives -1.

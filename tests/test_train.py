@@ -10,7 +10,8 @@ import pytest
 from dmlac_jax import Config, TrainingDiverged, evaluate, train
 from dmlac_jax import checkpoint as ckpt
 from dmlac_jax.replay import Transition
-from dmlac_jax.train import make_components, store_transition
+from dmlac_jax.training.setup import make_components
+from dmlac_jax.training.step import store_transition
 
 TINY = dict(policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,), batch_size=16,
             updates_per_step=2, learning_starts=20, replay_capacity=1_000, progress=False)
@@ -39,6 +40,16 @@ def test_pendulum_dmlac_run_shapes_and_logs(pendulum_two_seeds):
     assert int(np.asarray(r.state.replay.size)[0]) == 80
 
 
+def test_updates_are_counted_and_the_repr_is_short(pendulum_two_seeds):
+    r = pendulum_two_seeds
+    assert r.update_steps == 60 and r.updates == 120  # steps 20..79, U = 2
+    text = repr(r)
+    assert len(text) < 400 and "\n" not in text
+    assert "algo='dmlac'" in text and "seeds=2" in text and "steps=80" in text and "updates=120" in text
+    final = r.cumulative_rewards[:, -1]
+    assert f"{final[0]:.6g}" in text and f"{final[1]:.6g}" in text
+
+
 def test_vmapped_seed_equals_seed_trained_alone(pendulum_two_seeds):
     alone = train(tiny(num_seeds=1, seed=4))
     np.testing.assert_allclose(pendulum_two_seeds.rewards[1], alone.rewards[0], rtol=1e-4, atol=1e-4)
@@ -52,10 +63,11 @@ def test_same_seed_same_result(pendulum_two_seeds):
     chex.assert_trees_all_equal(again.agent, pendulum_two_seeds.agent)
 
 
+@pytest.mark.slow
 def test_cpu_vector_width_is_a_compile_option_that_keeps_the_results(pendulum_two_seeds):
     """``cpu_vector_width`` only changes how XLA:CPU vectorises the loop: XLA's default width
     (0) gives the same run up to float rounding (vectorised reductions may sum in another order)."""
-    from dmlac_jax.train import compiler_options
+    from dmlac_jax.training.compile import compiler_options
 
     on_cpu = jax.default_backend() == "cpu"
     assert compiler_options(tiny()) == ({"xla_cpu_prefer_vector_width": 512} if on_cpu else None)
@@ -88,20 +100,23 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch, pendulum_two_seeds):
         train(config.replace(discount=0.5), checkpoint_dir=str(tmp_path))
 
 
-def test_ddpg_pendulum_runs_and_learns_something():
+@pytest.mark.slow
+def test_ddpg_pendulum_runs_and_logs_its_losses():
     r = train(tiny(algo="ddpg", total_steps=60, chunk_size=30))
     assert r.rewards.shape == (1, 60)
     assert np.isfinite(r.metrics["critic_loss"][:, 20:]).all()
     assert set(r.metrics) == {"critic_loss", "policy_loss", "q_target"}
 
 
-def test_standard_time_limit_truncates_pendulum_at_200():
-    r = train(tiny(total_steps=420, chunk_size=210, time_limit="standard", updates_per_step=1))
+@pytest.mark.slow
+def test_default_time_limit_truncates_pendulum_at_200():
+    r = train(tiny(total_steps=420, chunk_size=210, time_limit="auto", updates_per_step=1))
     assert r.episode_lengths == [[200, 200]]
     assert r.truncated[0].nonzero()[0].tolist() == [199, 399] and not r.terminated.any()
     np.testing.assert_allclose(r.episode_returns[0][0], r.rewards[0, :200].sum(), rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_mountaincar_dmlac_with_ou_warmup_and_obs_scale():
     r = train(tiny("mountaincar", total_steps=60, chunk_size=60))
     assert r.rewards.shape == (1, 60) and not r.terminated.any()
@@ -137,6 +152,7 @@ def test_absorbing_transitions_are_stored_after_a_terminal_state():
     assert probs[0].min() > 0 and probs[1].min() > 0 and np.all(probs[2] == 0)
 
 
+@pytest.mark.slow
 def test_episodic_pendulum_and_transfer_keep_networks_and_empty_replay():
     first = train(tiny("pendulum-episodic", total_steps=40, chunk_size=40))
     second_config = tiny("pendulum-episodic", total_steps=40, chunk_size=40, learning_starts=10, step_offset=40,
@@ -242,6 +258,7 @@ def test_checkpoint_written_before_a_state_field_existed_still_loads(tmp_path, p
     assert ckpt._fill_missing({"a": 1, "b": {"c": 2, "d": 3}}, {"b": {"c": 5}}) == {"a": 1, "b": {"c": 5, "d": 3}}
 
 
+@pytest.mark.slow
 def test_checkpoint_with_another_state_layout_is_refused_by_name(tmp_path):
     """A checkpoint whose sum tree has the levels of the older fan-out-64 layout (1,000 slots: 64
     and 4,096 nodes, where fan-out 8 has 8, 16, 128 and 1,000) must not load as silent garbage."""
@@ -263,6 +280,7 @@ def test_checkpoint_with_another_state_layout_is_refused_by_name(tmp_path):
         load_result(str(tmp_path))
 
 
+@pytest.mark.slow
 def test_periodic_evaluation_in_the_gymnasium_counterpart():
     r = train(tiny(total_steps=80, chunk_size=50, eval_every=40, eval_episodes=1))
     assert r.evaluations["step"].tolist() == [40, 80]
@@ -277,6 +295,7 @@ def test_periodic_evaluation_in_the_gymnasium_counterpart():
         Config(env="reacher", eval_every=100)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env, algo", [
     ("pendulum-episodic", "ddpg"), ("mountaincar", "ddpg"), ("reacher", "dmlac"), ("reacher", "ddpg"),
     ("MountainCarContinuous-v0", "ddpg"),
@@ -330,10 +349,10 @@ def test_numpy_scalars_are_accepted_and_serialisable():
 
 
 def test_transfer_phase_does_not_replay_the_first_phases_random_numbers():
-    from dmlac_jax.train import _seed_keys
+    from dmlac_jax.training.setup import seed_keys
 
     first, second = tiny(), tiny(step_offset=5000)
-    assert not np.array_equal(np.asarray(_seed_keys(first)), np.asarray(_seed_keys(second)))
+    assert not np.array_equal(np.asarray(seed_keys(first)), np.asarray(seed_keys(second)))
 
 
 def test_bad_eval_env_fails_before_training():
@@ -341,6 +360,7 @@ def test_bad_eval_env_fails_before_training():
         train(tiny(eval_every=40, eval_env="MountainCarContinuous-v0"))
 
 
+@pytest.mark.slow
 def test_training_rescores_priorities_after_each_steps_updates():
     """rescore_per_step is wired into the training step: with K = replay size every stored entry
     is re-scored after the last step's updates, so every value-stream priority equals

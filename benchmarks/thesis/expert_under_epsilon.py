@@ -27,7 +27,7 @@ from dmlac_jax import Config
 from dmlac_jax.envs import make_env
 from dmlac_jax.envs.pendulum import angle_normalize
 from dmlac_jax.results_io import load_run
-from dmlac_jax.train import build_exploration
+from dmlac_jax.training.setup import build_exploration
 
 MAX_TORQUE = 2.0
 GRAVITY_TERM = 15.0  # 3 g / (2 l) of Pendulum-v1: thdot' = 15 sin th + 3 u
@@ -124,11 +124,13 @@ def main(argv=None) -> int:
                      + (f", median step {np.median(ended):,.0f} (min {ended.min():,}, max {ended.max():,})" if len(ended) else ""))
         print(line)
     for run_dir in args.runs:
+        # The checkpoints are on the run's compact curve (every 10th step); the step at which the
+        # pendulum is held up needs the per-step rewards (rewards.csv.gz, kept out of git).
         run = load_run(run_dir)
-        totals = run.cumulative_rewards[:, :steps]
-        cells = [f"{totals[:, s - 1].mean():,.0f}" for s in checkpoints]
-        print(f"  {run.label} ({run_dir}, {totals.shape[0]} seeds) " + "  ".join(cells)
-              + "; held up from step " + ", ".join(str(x) for x in held_up_step(totals)))
+        cells = [f"{run.cumulative_at(s).mean():,.0f}" for s in checkpoints]
+        held = (", ".join(str(x) for x in held_up_step(run.cumulative_rewards[:, :steps])) if run.has_steps
+                else "unknown (no per-step rewards in the run directory)")
+        print(f"  {run.label} ({run_dir}, {run.num_seeds} seeds) " + "  ".join(cells) + "; held up from step " + held)
     return 0
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from dmlac_jax import Config
 from dmlac_jax.envs import make_env
-from dmlac_jax.train import build_exploration
+from dmlac_jax.training.setup import build_exploration
 
 
 def first_goal_steps(seeds: int, steps: int, seed: int = 0) -> np.ndarray:

@@ -17,11 +17,14 @@ deletes the experiment's selected run directories and starts them afresh). Outpu
 ``--out-root`` (default ``docs/results``)::
 
     <experiment>/
-        <variant>/            one run directory per variant (dmlac_jax.results_io.save_run), plus
-                              runner.json (status, the config, wall time of every invocation)
+        <variant>/            one run directory per variant (dmlac_jax.results_io.save_run: compact
+                              files plus the per-step rewards.csv.gz / metrics.csv.gz, which stay out
+                              of git), plus runner.json (status, the config, wall time of every
+                              invocation) and checkpoint/ (out of git)
         summary.csv           per variant and metric: mean / IQM / bootstrap 95% CI / min / max over seeds
         experiment.json       the same with per-seed values, extras, the command, figure names
-        *.png                 the experiment's figures
+        *.png                 the experiment's figures (figures.py), drawn from the run directories'
+                              compact files, so ``report.py`` redraws them from what git holds
 
 ``reacher-transfer`` writes ``<variant>-phase1`` (preset ``reacher-transfer``), ``<variant>-phase2``
 (``train(phase2_config, init=phase1_result)``; phase 1's agent is restored from its finished
@@ -253,7 +256,7 @@ def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | 
     invocation (the ``train`` call: compilation, steps, checkpoints) is added to runner.json.
     """
     from dmlac_jax.results_io import CHECKPOINT_DIR, SUMMARY_FILE, save_run
-    from dmlac_jax.train import TrainingDiverged, train
+    from dmlac_jax.training import EnvironmentFailed, TrainingDiverged, train
 
     meta = _check_run_dir(run_dir, config)
     runner_path = os.path.join(run_dir, RUNNER_FILE)
@@ -272,13 +275,15 @@ def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | 
     try:
         result = train(config, init=init, checkpoint_dir=checkpoint_dir, resume=True)
         extra = after_train(result) if after_train is not None else {}
-    except (TrainingDiverged, KeyboardInterrupt) as e:
+    except (TrainingDiverged, EnvironmentFailed, KeyboardInterrupt) as e:
         session.update(wall_seconds=time.perf_counter() - t0,
-                       outcome="diverged" if isinstance(e, TrainingDiverged) else "interrupted", error=str(e))
+                       outcome=("diverged" if isinstance(e, TrainingDiverged) else
+                                "environment failed" if isinstance(e, EnvironmentFailed) else "interrupted"),
+                       error=str(e))
         meta["sessions"].append(session)
         meta["wall_seconds"] = sum(s.get("wall_seconds", 0.0) for s in meta["sessions"])
         meta["status"] = session["outcome"]
-        if isinstance(e, TrainingDiverged):
+        if isinstance(e, (TrainingDiverged, EnvironmentFailed)):
             meta["error"] = str(e)
         _write_json(runner_path, meta)
         raise
@@ -301,7 +306,7 @@ def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | 
 def restore_finished(run_dir: str, config):
     """The TrainResult (with ``.agent``) of a finished run, from its complete checkpoint, without training."""
     from dmlac_jax.results_io import CHECKPOINT_DIR
-    from dmlac_jax.train import train
+    from dmlac_jax.training import train
 
     checkpoint_dir = os.path.join(run_dir, CHECKPOINT_DIR)
     if not os.path.isdir(checkpoint_dir):
@@ -353,15 +358,9 @@ def _selected(exp, opts: Options):
 
 def _title(exp, opts: Options, what: str = "") -> str:
     """``"<short name>: <what>"``, and a second line naming non-thesis settings."""
-    tags = []
-    if opts.quick:
-        tags.append("--quick smoke test")
-    if opts.steps is not None:
-        tags.append(f"--steps {opts.steps}")
-    if opts.seeds != 5:
-        tags.append(f"{opts.seeds} seed{'s' if opts.seeds != 1 else ''}")
-    t = exp.short if not what else f"{exp.short}: {what}"
-    return t + (f"\n[{', '.join(tags)}]" if tags else "")
+    import figures  # sibling module; imports dmlac_jax and matplotlib
+
+    return figures.title(exp, what, quick=opts.quick, steps=opts.steps, seeds=opts.seeds)
 
 
 def _force_clean(dirs: list[str], opts: Options) -> None:
@@ -488,13 +487,15 @@ def _print_dry(exp_name: str, key: str, config, note: str = "") -> None:
 # ------------------------------------------------------------------------------- summaries
 
 
-def _load(run_dir: str):
+def _load(run_dir: str, *, per_step: bool = False):
+    """(RunData, runner.json) of a finished run directory; (None, runner.json or None) otherwise.
+    The summaries read the compact files only, unless ``per_step``."""
     from dmlac_jax.results_io import load_run
 
     meta = _read_json(os.path.join(run_dir, RUNNER_FILE))
     if not meta or meta.get("status") != "complete":
         return None, meta
-    return load_run(run_dir), meta
+    return load_run(run_dir, per_step=per_step), meta
 
 
 def _metric(values) -> dict[str, Any]:
@@ -513,8 +514,9 @@ def _first_episode_steps(run) -> list[int | None]:
 
 
 def summarize_experiment(exp, opts: Options, failures: list[str]) -> dict[str, Any]:
-    """Read the experiment's run dirs, write summary.csv, experiment.json and the figures."""
-    from dmlac_jax.plotting import plot_cumulative, plot_episode_returns
+    """Read the experiment's run dirs (their compact files), write summary.csv, experiment.json
+    and the figures (figures.draw_experiment, as report.py redraws them)."""
+    import figures  # sibling module; imports dmlac_jax and matplotlib
 
     exp_dir = os.path.join(opts.out_root, exp.name)
     os.makedirs(exp_dir, exist_ok=True)
@@ -524,7 +526,6 @@ def summarize_experiment(exp, opts: Options, failures: list[str]) -> dict[str, A
         "num_seeds": opts.seeds, "headline": exp.headline, "thesis_figure": exp.thesis_figure,
         "variants": {}, "figures": {}, "notes": [], "failures": failures,
     }
-    curves, episodes = [], []
 
     if exp.name == "reacher-transfer":
         _summarize_transfer(exp, opts, exp_dir, out)
@@ -536,12 +537,9 @@ def summarize_experiment(exp, opts: Options, failures: list[str]) -> dict[str, A
             out["variants"][v.key] = entry
             if run is None:
                 continue
-            final = run.rewards.sum(axis=1)
-            entry.update(num_seeds=run.num_seeds, total_steps=int(run.rewards.shape[1]), **_timing(meta))
-            entry["metrics"] = {"final_cumulative_reward": _metric(final)}
+            entry.update(num_seeds=run.num_seeds, total_steps=int(run.total_steps), **_timing(meta))
+            entry["metrics"] = {"final_cumulative_reward": _metric(run.final_cumulative_reward)}
             entry["headline_metric"] = "final_cumulative_reward"
-            curves.append((v.label, run.cumulative_rewards))
-            episodes.append((v.label, run.episode_returns))
             if exp.name == "pendulum-episodic":
                 firsts = _first_episode_steps(run)
                 entry["first_episode_steps"] = firsts
@@ -559,31 +557,18 @@ def summarize_experiment(exp, opts: Options, failures: list[str]) -> dict[str, A
                     float(np.median(lens[1:])) if len(lens) > 1 else None for lens in run.episode_lengths]
             if exp.name == "gym-protocol":
                 _gym_entry(os.path.join(exp_dir, v.key), run, meta, entry)
-        if curves:
-            out["figures"]["cumulative_reward"] = "cumulative_reward.png"
-            plot_cumulative(curves, os.path.join(exp_dir, "cumulative_reward.png"),
-                            title=_title(exp, opts, "cumulative reward (mean, min-max band)"))
-        if exp.name in ("pendulum-episodic", "gym-protocol") and episodes:
-            name = "episode_returns" if exp.name == "pendulum-episodic" else "training_episode_returns"
-            out["figures"][name] = f"{name}.png"
-            plot_episode_returns(episodes, os.path.join(exp_dir, f"{name}.png"),
-                                 title=_title(exp, opts, "return per episode during training"))
         if exp.name == "pendulum-episodic":
             firsts = {k: e.get("first_episode_steps_mean") for k, e in out["variants"].items()}
             if firsts.get("dmlac-1step") is not None and firsts.get("ddpg") is not None:
                 out["first_episode_ddpg_minus_dmlac"] = firsts["ddpg"] - firsts["dmlac-1step"]
-        if exp.name == "gym-protocol":
-            _plot_gym_evals(exp, opts, exp_dir, out)
 
+    out["figures"] = figures.draw_experiment(exp, exp_dir, out)
     _write_summary_csv(os.path.join(exp_dir, SUMMARY_CSV), out)
     _write_json(os.path.join(exp_dir, EXPERIMENT_FILE), out)
     return out
 
 
 def _summarize_transfer(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -> None:
-    from dmlac_jax.plotting import plot_curves
-
-    phase2_curves, compare, full = [], [], []
     scratch_sources = set()
     for v in exp.variants:
         run1, meta1 = _load(os.path.join(exp_dir, f"{v.key}-phase1"))
@@ -594,20 +579,15 @@ def _summarize_transfer(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -
         entry: dict[str, Any] = {"label": v.label, "run_dir": f"{v.key}-phase2", "status": status}
         out["variants"][v.key] = entry
         if run2 is not None:
-            p2 = run2.rewards.sum(axis=1)
             offset = int(run2.config.get("step_offset", 0))
-            entry.update(num_seeds=run2.num_seeds, total_steps=int(run2.rewards.shape[1]), step_offset=offset,
+            entry.update(num_seeds=run2.num_seeds, total_steps=int(run2.total_steps), step_offset=offset,
                          **_timing(meta1, meta2))
             entry["phase_wall_seconds"] = [float((meta1 or {}).get("wall_seconds", 0.0)),
                                            float(meta2.get("wall_seconds", 0.0))]
-            entry["metrics"] = {"phase2_cumulative_reward": _metric(p2)}
+            entry["metrics"] = {"phase2_cumulative_reward": _metric(run2.final_cumulative_reward)}
             entry["headline_metric"] = "phase2_cumulative_reward"
-            phase2_curves.append((v.label, run2.cumulative_rewards, offset))
-            compare.append((v.label, "transfer", run2.cumulative_rewards))
             if run1 is not None:
-                entry["metrics"]["phase1_cumulative_reward"] = _metric(run1.rewards.sum(axis=1))
-                both = np.concatenate([run1.rewards, run2.rewards], axis=1)
-                full.append((v.label, np.cumsum(both, axis=1)))
+                entry["metrics"]["phase1_cumulative_reward"] = _metric(run1.final_cumulative_reward)
         # Learning the second target from scratch for as many steps as phase 2 has.
         _, _, scratch_cfg = transfer_configs(exp, v, opts)
         source = _reacher_baseline(opts, v, scratch_cfg)
@@ -617,57 +597,21 @@ def _summarize_transfer(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -
             how = f"a from-scratch run of {n} steps (reacher preset, epsilon over its {n} steps)"
         else:
             how = f"the first {n} steps of the reacher experiment's run (epsilon over its full length)"
-        run_s, meta_s = _load(source)
-        if run_s is not None and run_s.rewards.shape[1] >= n:
-            s = run_s.rewards[:, :n].sum(axis=1)
+        # The per-step rewards when the run dir still has them, else its curve (every 10th step).
+        run_s, meta_s = _load(source, per_step=True)
+        if run_s is not None and run_s.total_steps >= n:
+            try:
+                s = run_s.cumulative_at(n)
+            except ValueError as e:
+                out["notes"].append(f"{v.key}: no from-scratch comparison ({e})")
+                continue
             entry.setdefault("metrics", {})["scratch_cumulative_reward"] = _metric(s)
             entry["scratch_source"] = os.path.relpath(source, exp_dir)
             entry["scratch_how"] = how
             if os.path.relpath(source, exp_dir).startswith("scratch-"):
                 entry["scratch_wall_seconds"] = float(meta_s.get("wall_seconds", 0.0))
             scratch_sources.add(how)
-            compare.append((v.label, "from scratch", np.cumsum(run_s.rewards[:, :n], axis=1)))
     out["notes"] += [f"from-scratch comparison: {h}" for h in sorted(scratch_sources)]
-    if phase2_curves:
-        offset = phase2_curves[0][2]
-        out["figures"]["phase2_cumulative_reward"] = "phase2_cumulative_reward.png"
-        plot_curves([(lab, c) for lab, c, _ in phase2_curves], os.path.join(exp_dir, "phase2_cumulative_reward.png"),
-                    title=_title(exp, opts, "second phase, cumulative reward (mean, min-max band)"),
-                    xlabel="environment step (global)", ylabel="cumulative reward since the target moved",
-                    x_start=offset + 1)
-    if compare:
-        out["figures"]["transfer_vs_scratch"] = "transfer_vs_scratch.png"
-        _plot_transfer_vs_scratch(compare, os.path.join(exp_dir, "transfer_vs_scratch.png"),
-                                  _title(exp, opts, "second target, transfer vs from scratch"))
-    if full:
-        out["figures"]["full_cumulative_reward"] = "full_cumulative_reward.png"
-        plot_curves(full, os.path.join(exp_dir, "full_cumulative_reward.png"),
-                    title=_title(exp, opts, "both phases, cumulative reward"),
-                    xlabel="environment step (global)", ylabel="cumulative reward")
-
-
-def _plot_transfer_vs_scratch(curves, path: str, title: str) -> None:
-    """Mean cumulative reward over seeds: one colour per variant, solid for transfer (phase 2),
-    dashed for learning the same target from scratch."""
-    import matplotlib.pyplot as plt
-
-    from dmlac_jax import plotting
-
-    fig, ax = plt.subplots(figsize=plotting.FIGSIZE, constrained_layout=True)
-    labels = list(dict.fromkeys(label for label, _, _ in curves))
-    for label, how, c in curves:
-        c = np.asarray(c, dtype=float)
-        n = c.shape[0]
-        ax.plot(np.arange(1, c.shape[1] + 1), c.mean(0), color=f"C{labels.index(label) % 10}", lw=1.8,
-                ls="-" if how == "transfer" else "--",
-                label=f"{label}, {how} ({n} seed{'s' if n != 1 else ''})")
-    ax.set_xlabel("steps on the second target")
-    ax.set_ylabel("cumulative reward (mean over seeds)")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
-    fig.savefig(path, dpi=plotting.DPI)
-    plt.close(fig)
 
 
 def _gym_entry(run_dir: str, run, meta, entry: dict[str, Any]) -> None:
@@ -681,33 +625,6 @@ def _gym_entry(run_dir: str, run, meta, entry: dict[str, Any]) -> None:
         entry["metrics"]["final_eval_return"]["step"] = steps[-1]
         entry["headline_metric"] = "final_eval_return"
     entry["num_episodes"] = [len(r) for r in run.episode_returns]
-
-
-def _plot_gym_evals(exp, opts: Options, exp_dir: str, out: dict[str, Any]) -> None:
-    import matplotlib.pyplot as plt
-
-    from dmlac_jax import plotting
-
-    series = [(e["label"], e["eval"]) for e in out["variants"].values() if e.get("eval", {}).get("steps")]
-    if not series:
-        return
-    fig, ax = plt.subplots(figsize=plotting.FIGSIZE, constrained_layout=True)
-    for i, (label, ev) in enumerate(series):
-        x = np.asarray(ev["steps"])
-        r = np.asarray(ev["returns"], dtype=float)  # [evals, seeds]
-        color = f"C{i % 10}"
-        n = r.shape[1]
-        ax.plot(x, r.mean(1), color=color, lw=1.8, marker="o", ms=4, label=f"{label} ({n} seed{'s' if n != 1 else ''})")
-        if r.shape[1] > 1:
-            ax.fill_between(x, r.min(1), r.max(1), color=color, alpha=0.18, lw=0)
-    ax.set_xlabel("environment step")
-    ax.set_ylabel(f"return of the greedy policy (mean of {series[0][1]['episodes']} episodes)")
-    ax.set_title(_title(exp, opts, f"greedy policy in {series[0][1]['env_id']} (mean, min-max)"))
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
-    fig.savefig(os.path.join(exp_dir, "eval_return.png"), dpi=plotting.DPI)
-    plt.close(fig)
-    out["figures"]["eval_return"] = "eval_return.png"
 
 
 def _write_summary_csv(path: str, out: dict[str, Any]) -> None:

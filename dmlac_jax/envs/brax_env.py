@@ -1,7 +1,8 @@
 """Adapter from raw Brax environments to `JaxEnv`, plus a fixed-target Brax reacher.
 
 Brax is imported lazily (inside the constructors) so `import dmlac_jax.envs`
-stays light.
+stays light, and quietly (`dmlac_jax.envs.quiet`): no MJX warp-import lines, no Brax/JAXopt
+maintenance warnings, no `MUJOCO_LOG.TXT` in the working directory.
 
 Default backend for `reacher` -- measured on this 2-core CPU (brax 0.14.2, jax
 0.10.2; /tmp bench scripts, `jax.jit` of `env.reset`/`env.step` and of a
@@ -31,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dmlac_jax.envs.quiet import import_brax_envs, quiet_brax
 from dmlac_jax.envs.base import EnvSpec, JaxEnv, TimeStep, make_spec
 
 DEFAULT_BRAX_BACKENDS: dict[str, str] = {"reacher": "spring"}
@@ -42,8 +44,7 @@ DEFAULT_BRAX_TIME_LIMIT = 1000
 
 def brax_env_names() -> tuple[str, ...]:
     """Names in Brax's environment registry (imports brax)."""
-    from brax import envs as brax_envs
-
+    brax_envs = import_brax_envs()
     return tuple(sorted(brax_envs._envs))  # noqa: SLF001 - Brax exposes no public listing
 
 
@@ -60,6 +61,23 @@ def _action_bounds(env: Any) -> tuple[np.ndarray, np.ndarray]:
     return ctrl[:, 0].copy(), ctrl[:, 1].copy()
 
 
+_OBS_SIZES: dict[tuple[str, str | None], int] = {}
+
+
+def _observation_size(name: str, backend: str | None, env: Any) -> int:
+    """Brax's observation size from an abstract trace of `reset` (~1 s), cached per (env, backend).
+
+    Brax's own `env.observation_size` runs `reset` eagerly, op by op, which costs 20-40 s of
+    small XLA compiles on a 2-core CPU for the reacher before training has even started.
+    """
+    key = (name, backend)
+    if key not in _OBS_SIZES:
+        with quiet_brax():
+            obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
+        _OBS_SIZES[key] = int(obs.shape[-1])
+    return _OBS_SIZES[key]
+
+
 @dataclasses.dataclass(frozen=True)
 class BraxEnv(JaxEnv):
     """A raw Brax env (no Brax training wrappers) as a `JaxEnv`.
@@ -73,14 +91,14 @@ class BraxEnv(JaxEnv):
     backend: str | None = None
 
     def __post_init__(self) -> None:
-        from brax import envs as brax_envs
-
+        brax_envs = import_brax_envs()
         if self.name not in brax_envs._envs:  # noqa: SLF001
             raise ValueError(f"unknown Brax env {self.name!r}; Brax envs are: {', '.join(brax_env_names())}")
         backend = self.backend if self.backend is not None else DEFAULT_BRAX_BACKENDS.get(self.name)
         kwargs = {} if backend is None else {"backend": backend}
         try:
-            env = brax_envs.get_environment(self.name, **kwargs)
+            with quiet_brax():
+                env = brax_envs.get_environment(self.name, **kwargs)
         except (ValueError, KeyError, NotImplementedError) as e:
             raise ValueError(f"could not build Brax env {self.name!r} with backend {backend!r}: {e}") from e
         # Not a dataclass field: eq/hash stay by (name, backend).
@@ -96,10 +114,12 @@ class BraxEnv(JaxEnv):
     def spec(self) -> EnvSpec:
         low, high = _action_bounds(self._brax_env)
         limit = BRAX_STANDARD_TIME_LIMITS.get(self.name, DEFAULT_BRAX_TIME_LIMIT)
-        return make_spec(f"brax:{self.name}", int(self._brax_env.observation_size), low, high, limit)
+        obs_dim = _observation_size(self.name, self._resolved_backend, self._brax_env)
+        return make_spec(f"brax:{self.name}", obs_dim, low, high, limit)
 
     def reset(self, key: jax.Array) -> tuple[Any, jax.Array]:
-        state = self._brax_env.reset(key)
+        with quiet_brax():
+            state = self._brax_env.reset(key)
         return state, state.obs.astype(jnp.float32)
 
     def _clip(self, action: jax.Array) -> jax.Array:
@@ -109,7 +129,8 @@ class BraxEnv(JaxEnv):
 
     def step(self, state: Any, action: jax.Array, key: jax.Array) -> tuple[Any, TimeStep]:
         del key  # Brax dynamics are deterministic.
-        state = self._brax_env.step(state, self._clip(action))
+        with quiet_brax():
+            state = self._brax_env.step(state, self._clip(action))
         ts = TimeStep(
             obs=state.obs.astype(jnp.float32),
             reward=jnp.asarray(state.reward, jnp.float32),
@@ -147,14 +168,23 @@ class FixedTargetReacher(JaxEnv):
         return self._inner.spec
 
     def reset(self, key: jax.Array) -> tuple[Any, jax.Array]:
+        # Brax's `Reacher.reset` (brax 0.12-0.14) with the target written in place of the random
+        # one, so the physics is initialised once, not twice (halves the reset's trace). Same
+        # keys, same arm state, bit for bit, as `reset` + overwriting q[2:] + `pipeline_init`.
+        from brax.envs.base import State
+
         env = self._inner.brax_env
-        state = env.reset(key)
-        ps = state.pipeline_state
-        q = ps.q.at[2:].set(jnp.asarray(self.target, ps.q.dtype))
-        qd = ps.qd.at[2:].set(0.0)
-        ps = env.pipeline_init(q, qd)
+        brax_sys = env.sys
+        _, k_q, k_qd = jax.random.split(key, 3)
+        q = brax_sys.init_q + jax.random.uniform(k_q, (brax_sys.q_size(),), minval=-0.1, maxval=0.1)
+        qd = jax.random.uniform(k_qd, (brax_sys.qd_size(),), minval=-0.005, maxval=0.005)
+        q = q.at[2:].set(jnp.asarray(self.target, q.dtype))
+        qd = qd.at[2:].set(0.0)
+        with quiet_brax():
+            ps = env.pipeline_init(q, qd)
         obs = env._get_obs(ps)  # noqa: SLF001 - reuse Brax's observation code
-        state = state.replace(pipeline_state=ps, obs=obs)
+        reward, done, zero = jnp.zeros(3)
+        state = State(ps, obs, reward, done, {"reward_dist": zero, "reward_ctrl": zero})
         return state, obs.astype(jnp.float32)
 
     def step(self, state: Any, action: jax.Array, key: jax.Array) -> tuple[Any, TimeStep]:

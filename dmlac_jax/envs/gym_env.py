@@ -5,9 +5,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import sys
+
 import numpy as np
 
 from dmlac_jax.envs.base import EnvSpec, TimeStep, make_spec
+from dmlac_jax.envs.quiet import no_mujoco_log_file
 from dmlac_jax.envs.wrappers import HostEpisodicRule
 
 TIME_LIMIT_CHOICES = ("none", "standard")
@@ -53,6 +56,8 @@ class GymnasiumEnv:
             # max_episode_steps=-1 tells gymnasium.make to skip the TimeLimit wrapper.
             kwargs: dict[str, Any] = {"max_episode_steps": -1} if time_limit == "none" else {}
             env = gymnasium.make(env_id, **kwargs)
+            if "mujoco" in sys.modules:  # MuJoCo warnings to the console only, no MUJOCO_LOG.TXT in the cwd
+                no_mujoco_log_file()
         except gymnasium.error.UnregisteredEnv as e:
             raise ValueError(f"unknown Gymnasium env id {env_id!r}: {e}") from e
         except gymnasium.error.Error as e:

@@ -1,0 +1,139 @@
+"""The Gymnasium path of :func:`~dmlac_jax.train`: environments step on the host, and the same
+jitted, seed-vmapped agent functions as the pure-JAX loop (``act_step``, ``learn_step``) run on
+the device, two calls per environment step."""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dmlac_jax import checkpoint as ckpt
+from dmlac_jax.config import Config
+from dmlac_jax.replay import Transition
+from dmlac_jax.training.compile import compiler_options
+from dmlac_jax.training.recorder import Recorder, nonfinite_env_message
+from dmlac_jax.training.setup import (
+    build_gym_env, check_eval_env, init_learner, learner_keys, make_components, validate_env_spec)
+from dmlac_jax.training.state import EnvironmentFailed, TrainResult
+from dmlac_jax.training.step import act_step, learn_step
+
+
+def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
+                    resume: bool) -> TrainResult:
+    """Train on the Gymnasium env ``config.env``; seed ``i`` steps env ``i`` seeded ``seed + i``.
+
+    A resumed run restores the learners (agent, replay, exploration, RNG) and the logs; the
+    Gymnasium environments themselves are restarted from a new episode.
+    """
+    envs = [build_gym_env(config, seed=config.seed + i) for i in range(config.num_seeds)]
+    try:
+        return _train(config, init, envs, checkpoint_dir, resume)
+    finally:
+        for env in envs:
+            env.close()
+
+
+def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir: str | None,
+           resume: bool) -> TrainResult:
+    spec = envs[0].spec
+    validate_env_spec(config, spec.obs_dim, spec.action_low, spec.action_high, init)
+    check_eval_env(config, spec.obs_dim, spec.action_dim)
+    parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
+
+    keys = learner_keys(config)
+    t_init = time.perf_counter()  # the initial-learner program compiles agent.init
+    if init is None:
+        learners = jax.jit(jax.vmap(lambda k: init_learner(parts, k)))(keys)
+    else:
+        learners = jax.jit(jax.vmap(lambda k, a: init_learner(parts, k, a)))(keys, init.agent)
+    jax.block_until_ready(learners)
+    init_seconds = time.perf_counter() - t_init
+
+    t_done, saved_logs = 0, None
+    if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
+        learners, t_done, saved_logs = ckpt.load(checkpoint_dir, config, learners)
+        # The environments restart an episode, so the exploration noise restarts too.
+        learners = learners.replace(explore=jax.vmap(parts.exploration.reset, in_axes=(0, None))(
+            learners.explore, jnp.bool_(True)))
+
+    # Donated: act_step returns the whole learner, which must not be copied at every step.
+    act = jax.jit(jax.vmap(partial(act_step, parts), in_axes=(0, 0, None)), donate_argnums=(0,))
+    learn = jax.jit(jax.vmap(partial(learn_step, parts), in_axes=(0, 0, 0, None)), donate_argnums=(0,))
+
+    obs = np.stack([_checked(config, 0, i, lambda: env.reset()) for i, env in enumerate(envs)])
+    episode_return = np.zeros(config.num_seeds)
+    episode_length = np.zeros(config.num_seeds, np.int64)
+
+    t_compile = time.perf_counter()
+    options = compiler_options(config)
+    act_c = act.lower(learners, obs, jnp.int32(0)).compile(compiler_options=options)
+    example = Transition(obs, np.zeros((config.num_seeds, spec.action_dim), np.float32),
+                         np.zeros(config.num_seeds, np.float32), obs, np.zeros(config.num_seeds, bool))
+    learn_c = learn.lower(learners, example, np.zeros(config.num_seeds, bool),
+                          jnp.int32(0)).compile(compiler_options=options)
+    compile_seconds = init_seconds + time.perf_counter() - t_compile
+
+    run_seconds, chunk_start = 0.0, t_done
+    pending: list = []
+    t_start = time.perf_counter()
+    with Recorder(parts, checkpoint_dir, t_done, saved_logs) as recorder:
+        for t in range(t_done, config.total_steps):
+            actions, learners = act_c(learners, obs, jnp.int32(t))
+            actions = np.asarray(actions)
+            steps = [_checked(config, t, i, lambda: env.step(a)) for i, (env, a) in enumerate(zip(envs, actions))]
+            next_obs = np.stack([s.obs for s in steps]).astype(np.float32)
+            reward = np.array([s.reward for s in steps], np.float32)
+            terminated = np.array([s.terminated for s in steps], bool)
+            truncated = np.array([s.truncated for s in steps], bool)
+            _check_finite_step(config, t, obs, actions, next_obs, reward)
+            done = terminated | truncated
+            transition = Transition(obs, actions, reward, next_obs, terminated)
+            learners, updated, metrics = learn_c(learners, transition, done, jnp.int32(t))
+
+            episode_return += reward
+            episode_length += 1
+            pending.append({"reward": reward, "terminated": terminated, "truncated": truncated,
+                            "episode_return": np.where(done, episode_return, 0.0),
+                            "episode_length": episode_length.copy(), "updated": updated,
+                            **{f"metric/{k}": v for k, v in metrics.items()}})
+            episode_return[done] = 0.0
+            episode_length[done] = 0
+            obs = next_obs.copy()
+            for i in np.flatnonzero(done):
+                obs[i] = _checked(config, t, i, envs[i].reset)
+
+            last = t + 1 == config.total_steps
+            due = (t + 1) % config.eval_every == 0 if config.eval_every else False
+            if (t + 1 - chunk_start) == config.chunk_size or last or due:
+                chunk = {k: np.stack([np.asarray(p[k]) for p in pending], axis=1) for k in pending[0]}
+                run_seconds += time.perf_counter() - t_start
+                recorder.record(chunk, t + 1 - chunk_start, t + 1, learners.agent,
+                                lambda: jax.device_get(learners))
+                pending, chunk_start, t_start = [], t + 1, time.perf_counter()
+    return recorder.result(learners, compile_seconds, run_seconds, spec.action_low, spec.action_high,
+                           steps_run=config.total_steps - t_done)
+
+
+def _checked(config: Config, t: int, seed: int, call):
+    """``call()`` (an env's reset or step); an exception from it becomes :class:`EnvironmentFailed`
+    naming the step and the seed."""
+    try:
+        return call()
+    except Exception as e:  # noqa: BLE001 — any env error stops the run with one clear line
+        raise EnvironmentFailed(f"environment {config.env!r} raised at step {t} of seed {seed} "
+                                f"(seed value {config.seed + seed}): {type(e).__name__}: {e}; the last good "
+                                "checkpoint (if a checkpoint_dir was given) is kept") from e
+
+
+def _check_finite_step(config: Config, t: int, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray,
+                       reward: np.ndarray) -> None:
+    """:class:`EnvironmentFailed` if a seed's env answered a finite observation and action with
+    NaN/inf (a non-finite action is a diverged learner's, which the end of the chunk reports)."""
+    finite_input = np.isfinite(actions).all(axis=1) & np.isfinite(obs).all(axis=1)
+    ok = (np.isfinite(reward) & np.isfinite(next_obs).all(axis=1)) | ~finite_input
+    if not ok.all():
+        raise EnvironmentFailed(nonfinite_env_message(config, t, int(np.flatnonzero(~ok)[0])))

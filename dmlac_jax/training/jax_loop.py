@@ -1,0 +1,78 @@
+"""The pure-JAX/Brax path of :func:`~dmlac_jax.train`: a chunk of ``chunk_size`` steps is one
+jitted ``lax.scan``, ``vmap``-ed over seeds and sharded over devices; the host only records
+between chunks."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+
+from dmlac_jax import checkpoint as ckpt
+from dmlac_jax.config import Config
+from dmlac_jax.training.compile import compiled_chunk_runner
+from dmlac_jax.training.recorder import Recorder, flatten_log
+from dmlac_jax.training.setup import (
+    build_env, check_eval_env, init_loop_state, make_components, seed_keys, validate_env_spec)
+from dmlac_jax.training.sharding import fetch, seed_sharding
+from dmlac_jax.training.state import TrainResult
+
+
+def chunk_length(config: Config) -> int:
+    """Steps per chunk: ``chunk_size`` (at most ``total_steps``), shortened so that chunks end
+    where evaluations are due."""
+    chunk = min(config.chunk_size, config.total_steps)
+    return math.gcd(chunk, config.eval_every) if config.eval_every else chunk
+
+
+def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
+              resume: bool) -> TrainResult:
+    """Train on the pure-JAX or Brax env ``config.env`` (see :func:`dmlac_jax.train`)."""
+    env = build_env(config)
+    spec = env.spec
+    validate_env_spec(config, spec.obs_dim, spec.action_low, spec.action_high, init)
+    check_eval_env(config, spec.obs_dim, spec.action_dim)
+    parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
+
+    keys = seed_keys(config)
+    sharding = seed_sharding(config)
+    t_init = time.perf_counter()  # the initial-state program compiles env.reset and agent.init
+    if init is None:
+        states = jax.jit(jax.vmap(lambda k: init_loop_state(parts, env, k)), out_shardings=sharding)(keys)
+    else:
+        states = jax.jit(jax.vmap(lambda k, a: init_loop_state(parts, env, k, a)),
+                         out_shardings=sharding)(keys, init.agent)
+    jax.block_until_ready(states)
+    init_seconds = time.perf_counter() - t_init
+
+    chunk = chunk_length(config)
+    t_done, saved_logs = 0, None
+    if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
+        states, t_done, saved_logs = ckpt.load(checkpoint_dir, config, states)
+        states = jax.device_put(states, sharding) if sharding is not None else states
+        if config.eval_every and t_done % chunk and t_done < config.total_steps:
+            raise ValueError(f"cannot resume at step {t_done} with chunk_size={config.chunk_size} and "
+                             f"eval_every={config.eval_every}: chunks would miss the evaluation steps; "
+                             "resume with the chunk_size the run started with")
+
+    t_resumed = t_done
+    t_compile = time.perf_counter()
+    if t_done < config.total_steps:  # a finished checkpoint only restores the result
+        compiled = compiled_chunk_runner(parts, env, config.total_steps, chunk, states, sharding)
+    compile_seconds = init_seconds + time.perf_counter() - t_compile
+
+    run_seconds = 0.0
+    with Recorder(parts, checkpoint_dir, t_done, saved_logs) as recorder:
+        while t_done < config.total_steps:
+            t_start = time.perf_counter()
+            new_states, log = compiled(states, jnp.int32(t_done))
+            log = flatten_log(fetch(log))
+            run_seconds += time.perf_counter() - t_start
+            n_valid = min(chunk, config.total_steps - t_done)
+            recorder.record(log, n_valid, t_done + n_valid, new_states.learner.agent,
+                            lambda: fetch(new_states))
+            states, t_done = new_states, t_done + n_valid
+    return recorder.result(states.learner, compile_seconds, run_seconds, spec.action_low, spec.action_high,
+                           steps_run=t_done - t_resumed, devices=1 if sharding is None else sharding.mesh.size)

@@ -1,0 +1,50 @@
+"""The seed axis over devices: seeds are independent, so a run shards its leading (seed) axis
+over as many devices as divide ``num_seeds``, and the partitioned program has no communication
+inside the loop."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from dmlac_jax.config import Config
+
+
+def seed_sharding(config: Config) -> NamedSharding | None:
+    """Shard the seed axis over ``config.num_devices`` devices (default: all of ``jax.devices()``;
+    across hosts after ``jax.distributed.initialize``), reduced to the largest count that divides
+    ``num_seeds``. ``None`` (no sharding) on a single device. On a CPU,
+    :func:`dmlac_jax.use_cpu_devices` splits the host into several devices."""
+    return sharding_over_seeds(seed_device_count(config.num_seeds, config.num_devices))
+
+
+def seed_device_count(num_seeds: int, limit: int | None = None) -> int:
+    """The largest count of ``jax.devices()`` (at most ``limit``) that divides ``num_seeds``."""
+    n = min(limit or len(jax.devices()), len(jax.devices()))
+    while num_seeds % n:
+        n -= 1
+    return n
+
+
+def sharding_over_seeds(n: int) -> NamedSharding | None:
+    """The leading (seed) axis sharded over the first ``n`` devices; ``None`` for one device."""
+    if n <= 1:
+        return None
+    return NamedSharding(Mesh(np.asarray(jax.devices()[:n]), ("seeds",)), PartitionSpec("seeds"))
+
+
+def replicated(sharding: NamedSharding | None) -> NamedSharding | None:
+    """A scalar's sharding beside seed-sharded state: replicated over the same mesh."""
+    return None if sharding is None else NamedSharding(sharding.mesh, PartitionSpec())
+
+
+def fetch(tree: Any) -> Any:
+    """Bring a (possibly multi-host, seed-sharded) pytree to the host as numpy."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(tree, tiled=True)
+    return jax.device_get(tree)
