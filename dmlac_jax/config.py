@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-ALGOS = ("dmlac", "ddpg")
+ALGOS = ("dmlac", "ddpg", "sac")
 REPLAYS = ("prioritized", "uniform")
 NEW_PRIORITIES = ("max", "error")
 TD_PRIORITIES = ("abs", "clipped")
@@ -62,7 +62,9 @@ class Config:
     absorbing_transitions: int = 10  # K absorbing transitions stored per terminal state (DMLAC)
 
     # Exploration.
-    exploration: str = "epsilon_greedy"  # epsilon_greedy | ou | gaussian | none
+    # epsilon_greedy | ou | gaussian | none, or "auto": epsilon_greedy for DMLAC and DDPG, none
+    # for SAC (whose policy samples its own actions).
+    exploration: str = "auto"
     warmup: str = "uniform"  # actions before learning_starts: uniform | ou
     # The warm-up actions also continue until this many episodes have ended (learning still starts
     # at learning_starts): MountainCar's "OU noise for one episode" (thesis section 6.2.2) is 1.
@@ -91,6 +93,14 @@ class Config:
     reacher_target: tuple[float, float] | None = None
     brax_backend: str | None = None
 
+    # SAC (algo="sac"): twin critics, tanh-Gaussian policy, entropy temperature tuned towards a
+    # target entropy (Haarnoja et al. 2018).
+    num_critics: int = 2  # Q networks; targets use the minimum over them
+    alpha_lr: float = 3e-4  # Adam on log(alpha)
+    init_temperature: float = 1.0  # alpha at the start
+    target_entropy: float | None = None  # None: -(action dimensions)
+    log_std_bounds: tuple[float, float] = (-5.0, 2.0)
+
     # Periodic evaluation of the greedy policy in a Gymnasium env (beyond the thesis protocol).
     eval_every: int | None = None  # environment steps between evaluations; None: never
     eval_env: str | None = None  # Gymnasium id; None: the counterpart of env (see GYMNASIUM_COUNTERPARTS)
@@ -111,7 +121,7 @@ class Config:
             if isinstance(value, np.generic):
                 object.__setattr__(self, f.name, value.item())
         # Tuples survive JSON round trips and CLI parsing as lists; normalise them.
-        for name in ("policy_hidden", "value_hidden", "sa_hidden", "obs_scale", "reacher_target"):
+        for name in ("policy_hidden", "value_hidden", "sa_hidden", "obs_scale", "reacher_target", "log_std_bounds"):
             value = getattr(self, name)
             if isinstance(value, list):
                 object.__setattr__(self, name, tuple(value))
@@ -131,6 +141,13 @@ class Config:
     def replace(self, **changes: Any) -> "Config":
         _check_field_names(changes)
         return dataclasses.replace(self, **changes)
+
+    @property
+    def effective_exploration(self) -> str:
+        """What ``exploration`` means (``"auto"``: ``"none"`` for SAC, else ``"epsilon_greedy"``)."""
+        if self.exploration != "auto":
+            return self.exploration
+        return "none" if self.algo == "sac" else "epsilon_greedy"
 
     @property
     def effective_time_limit(self) -> str:
@@ -226,7 +243,18 @@ def validate(c: Config) -> None:
     _require(is_num(c.per_alpha) and c.per_alpha >= 0, "per_alpha", c.per_alpha, "must be >= 0")
     _require(is_num(c.per_beta) and 0 <= c.per_beta <= 1, "per_beta", c.per_beta, "must be in [0, 1]")
     _require(is_num(c.per_eps) and c.per_eps >= 0, "per_eps", c.per_eps, "must be >= 0")
-    _require(c.exploration in KINDS, "exploration", c.exploration, f"must be one of {KINDS}")
+    _require(c.exploration in KINDS + ("auto",), "exploration", c.exploration, f"must be 'auto' or one of {KINDS}")
+    _require(is_int(c.num_critics) and c.num_critics >= 1, "num_critics", c.num_critics, "must be a positive integer")
+    for name in ("alpha_lr", "init_temperature"):
+        v = getattr(c, name)
+        _require(is_num(v) and v > 0, name, v, "must be a positive number")
+    _require(c.target_entropy is None or is_num(c.target_entropy), "target_entropy", c.target_entropy,
+             "must be None or a number")
+    _require(isinstance(c.log_std_bounds, tuple) and len(c.log_std_bounds) == 2
+             and all(is_num(x) for x in c.log_std_bounds) and c.log_std_bounds[0] < c.log_std_bounds[1],
+             "log_std_bounds", c.log_std_bounds, "must be a (low, high) pair with low < high")
+    _require(c.algo != "sac" or c.bounding == "invert", "bounding", c.bounding,
+             "does not apply to SAC (its tanh-Gaussian policy bounds its actions itself); leave the default")
     _require(c.warmup in WARMUPS, "warmup", c.warmup, f"must be one of {WARMUPS}")
     _require(c.num_devices is None or (is_int(c.num_devices) and c.num_devices >= 1), "num_devices",
              c.num_devices, "must be None or a positive integer")

@@ -284,3 +284,82 @@ def ddpg_actor_loss(
     chex.assert_rank(obs, 2)
     q = q_apply(sg(q_params), obs, policy_apply(policy_params, obs))
     return -weighted_mean(q, weights), q
+
+
+# ---------------------------------------------------------------------------------------- SAC
+# Soft actor-critic (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications"): a
+# tanh-Gaussian policy pi, ``N`` critics Q_i with targets Q'_i, and a temperature alpha. The
+# ``policy_sample(params, obs, key) -> (action [B, A], log_prob [B])`` argument is the
+# reparameterised sample of :func:`dmlac_jax.distributions.sample` behind the policy network.
+
+
+def sac_critic_targets(
+    policy_params: Params,
+    target_q_params: Params,
+    log_alpha: jax.Array,
+    reward: jax.Array,
+    next_obs: jax.Array,
+    terminated: jax.Array,
+    discount: float | jax.Array,
+    key: jax.Array,
+    *,
+    policy_sample: Callable,
+    q_apply: Apply,
+) -> jax.Array:
+    """``y = r + gamma (1 - terminated) (min_i Q'_i(s', a') - alpha log pi(a'|s'))``, ``a' ~ pi(s')``.
+
+    ``q_apply`` returns ``[N, B]``. Returns constant targets ``[B]``.
+    """
+    chex.assert_rank([reward, next_obs, terminated], [1, 2, 1])
+    next_action, next_log_prob = policy_sample(policy_params, next_obs, key)
+    next_q = jnp.min(q_apply(target_q_params, next_obs, next_action), axis=0)
+    soft_value = next_q - jnp.exp(log_alpha) * next_log_prob
+    not_done = 1.0 - terminated.astype(reward.dtype)
+    return sg(reward + discount * not_done * soft_value)
+
+
+def sac_critic_loss(
+    params: Params,
+    obs: jax.Array,
+    action: jax.Array,
+    targets: jax.Array,
+    weights: jax.Array | None = None,
+    *,
+    q_apply: Apply,
+) -> tuple[jax.Array, jax.Array]:
+    """``L = sum_i mean_b w_b 1/2 (y_b - Q_i(s_b, a_b))^2`` over the ``N`` critics (each its own
+    squared error, so member ``i``'s gradient reaches only member ``i``).
+
+    Returns ``(loss, td_error [B])`` with ``td = y - mean_i Q_i(s, a)`` (for priorities).
+    """
+    chex.assert_rank([obs, action, targets], [2, 2, 1])
+    q = q_apply(params, obs, action)  # [N, B]
+    errors = sg(targets)[None] - q
+    loss = jnp.sum(jax.vmap(lambda e: weighted_mean(0.5 * jnp.square(e), weights))(errors))
+    return loss, jnp.mean(errors, axis=0)
+
+
+def sac_actor_loss(
+    policy_params: Params,
+    q_params: Params,
+    log_alpha: jax.Array,
+    obs: jax.Array,
+    key: jax.Array,
+    weights: jax.Array | None = None,
+    *,
+    policy_sample: Callable,
+    q_apply: Apply,
+) -> tuple[jax.Array, jax.Array]:
+    """``mean_b w_b (alpha log pi(a_b|s_b) - min_i Q_i(s_b, a_b))``, ``a_b ~ pi(s_b)`` reparameterised,
+    critics and alpha held fixed. Returns ``(loss, log_prob [B])``."""
+    chex.assert_rank(obs, 2)
+    action, log_prob = policy_sample(policy_params, obs, key)
+    q = jnp.min(q_apply(sg(q_params), obs, action), axis=0)
+    return weighted_mean(sg(jnp.exp(log_alpha)) * log_prob - q, weights), log_prob
+
+
+def sac_temperature_loss(log_alpha: jax.Array, log_prob: jax.Array,
+                         target_entropy: float) -> tuple[jax.Array, jax.Array]:
+    """``-log(alpha) mean_b (log pi(a_b|s_b) + H_target)``: descent raises alpha while the policy's
+    entropy ``-E[log pi]`` is below the target and lowers it above. Returns ``(loss, alpha)``."""
+    return -log_alpha * jnp.mean(sg(log_prob) + target_entropy), jnp.exp(log_alpha)

@@ -203,6 +203,43 @@ class Policy(nn.Module):
         raise ValueError(f"unknown policy bounding {self.bounding!r}; expected one of {BOUNDINGS}")
 
 
+class GaussianPolicy(nn.Module):
+    """``s [..., S] -> (mean [..., A], log_std [..., A])`` of a tanh-squashed Gaussian policy
+    (:mod:`dmlac_jax.distributions`); ``log_std`` is squashed into ``log_std_bounds``."""
+
+    hidden: Sequence[int]
+    action_dim: int
+    log_std_bounds: tuple[float, float] = (-5.0, 2.0)
+    activation: str = "elu"
+    bias_init: str = "zeros"
+
+    @nn.compact
+    def __call__(self, state: jax.Array) -> tuple[jax.Array, jax.Array]:
+        out = MLP(self.hidden, 2 * self.action_dim, self.activation, self.bias_init, name="mlp")(state)
+        mean, raw = jnp.split(out, 2, axis=-1)
+        lo, hi = self.log_std_bounds
+        return mean, lo + 0.5 * (hi - lo) * (jnp.tanh(raw) + 1.0)
+
+
+class CriticEnsemble(nn.Module):
+    """``(s [..., S], a [..., A]) -> [num, ...]``: ``num`` independent Q networks, their parameters
+    stacked on a leading axis and evaluated together in one vmapped call (never a loop)."""
+
+    num: int = 2
+    embed_dim: int = 128
+    hidden: Sequence[int] = (128,)
+    embedding: bool = True
+    activation: str = "elu"
+    bias_init: str = "zeros"
+
+    @nn.compact
+    def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
+        members = nn.vmap(ScalarStateActionNet, variable_axes={"params": 0}, split_rngs={"params": True},
+                          in_axes=None, out_axes=0, axis_size=self.num)
+        return members(self.embed_dim, self.hidden, self.embedding, self.activation, self.bias_init,
+                       name="members")(state, action)
+
+
 class TransitionModel(nn.Module):
     """``M_T(s, a) [..., S]``: the predicted next state (eq. 2.25).
 

@@ -195,7 +195,7 @@ def test_divergence_stops_with_a_clear_error_and_keeps_last_checkpoint(tmp_path)
 
 
 @pytest.mark.parametrize("overrides, field", [
-    (dict(algo="sac"), "algo"), (dict(total_steps=0), "total_steps"), (dict(batch_size=-1), "batch_size"),
+    (dict(algo="ppo"), "algo"), (dict(total_steps=0), "total_steps"), (dict(batch_size=-1), "batch_size"),
     (dict(policy_lr=0.0), "policy_lr"), (dict(n_step=0), "n_step"), (dict(lam=1.5), "lam"),
     (dict(discount=-0.1), "discount"), (dict(tau=2.0), "tau"), (dict(batch_size=512, replay_capacity=256), "batch_size"),
     (dict(replay="fifo"), "replay"), (dict(time_limit="forever"), "time_limit"), (dict(exploration="boltzmann"), "exploration"),
@@ -298,14 +298,16 @@ def test_periodic_evaluation_in_the_gymnasium_counterpart():
 @pytest.mark.slow
 @pytest.mark.parametrize("env, algo", [
     ("pendulum-episodic", "ddpg"), ("mountaincar", "ddpg"), ("reacher", "dmlac"), ("reacher", "ddpg"),
-    ("MountainCarContinuous-v0", "ddpg"),
+    ("MountainCarContinuous-v0", "ddpg"), ("pendulum-episodic", "sac"), ("Pendulum-v1", "sac"),
 ])
 def test_short_run_for_every_env_and_algorithm(env, algo):
-    """The combinations the tests above do not already train (pendulum x both, episodic/mountaincar
-    DMLAC and Pendulum-v1 DMLAC are covered there)."""
+    """The combinations the tests above do not already train (pendulum x DMLAC/DDPG, episodic and
+    mountaincar DMLAC, Pendulum-v1 DMLAC, and pendulum SAC in test_sac.py are covered there); SAC
+    on an episodic task and on the Gymnasium host loop."""
     preset = {"pendulum-episodic": "pendulum-episodic", "mountaincar": "mountaincar", "reacher": "reacher"}
     config = (tiny(preset[env], algo=algo, total_steps=30, chunk_size=30) if env in preset else
-              Config(env=env, algo=algo, **{**TINY, "total_steps": 30, "chunk_size": 30, "obs_scale": (1.0, 10.0)}))
+              Config(env=env, algo=algo, **{**TINY, "total_steps": 30, "chunk_size": 30,
+                                            "obs_scale": (1.0, 10.0) if "MountainCar" in env else None}))
     r = train(config)
     assert r.rewards.shape == (1, 30) and np.isfinite(r.rewards).all()
     first_metric = sorted(r.metrics)[0]

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable
+import dataclasses
+from typing import Any, Callable, ClassVar
 
 import chex
 import flax.linen as nn
@@ -11,6 +12,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from dmlac_jax.config import Config
 from dmlac_jax.replay import ReplayBuffer, ReplayState, Sample
 
 
@@ -68,15 +70,21 @@ def scan_updates(update_once: Callable, agent_state: Any, replay_state: ReplaySt
     return agent_state, replay_state, jax.tree.map(jnp.mean, metrics)
 
 
+@dataclasses.dataclass(frozen=True)
 class AgentBase:
-    """What DDPG and DMLAC share. Subclasses are frozen dataclasses with fields ``obs_dim``,
-    ``action_low``, ``action_high`` (tuples) and ``config``, and define ``init``, ``update_once``,
-    ``transition_errors`` (per-stream errors of one transition), ``num_streams`` and
+    """What the agents share: a frozen dataclass of the observation size, the action box
+    (tuples) and the ``config``. Subclasses define ``init``, ``update_once``, ``transition_errors``
+    (per-stream errors of one transition), ``num_streams``, ``td_stream`` and
     ``stores_absorbing`` (with ``absorbing_priorities`` when true)."""
 
-    num_streams: int  # priority streams the agent's replay buffer needs when prioritized
-    td_stream: int  # the stream prioritized by a TD error (DMLAC's value, DDPG's critic)
-    stores_absorbing: bool
+    obs_dim: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    config: Config
+
+    num_streams: ClassVar[int]  # priority streams the agent's replay buffer needs when prioritized
+    td_stream: ClassVar[int]  # the stream prioritized by a TD error (DMLAC's value, DDPG's critic)
+    stores_absorbing: ClassVar[bool]
 
     @property
     def networks(self) -> dict[str, nn.Module]:
@@ -105,6 +113,11 @@ class AgentBase:
     def act(self, state: Any, obs: jax.Array) -> jax.Array:
         """The greedy action ``mu(s)`` (``[..., S] -> [..., A]``), before exploration and clipping."""
         return self.networks["policy"].apply(state.policy.params, obs)
+
+    def behaviour_action(self, state: Any, obs: jax.Array, key: chex.PRNGKey) -> jax.Array:
+        """The action the agent would take while training, before exploration and clipping:
+        the greedy ``mu(s)`` (``key`` unused; a stochastic policy samples)."""
+        return self.act(state, obs)
 
     def update(self, state: Any, replay_state: ReplayState,
                key: chex.PRNGKey) -> tuple[Any, ReplayState, dict[str, jax.Array]]:

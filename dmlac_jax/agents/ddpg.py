@@ -13,7 +13,6 @@ from flax import struct
 
 from dmlac_jax import losses
 from dmlac_jax.agents.common import AgentBase, NetState, gradient_step, init_net, soft_update
-from dmlac_jax.config import Config
 from dmlac_jax.replay import ReplayState, Transition
 
 CRITIC_STREAM = 0
@@ -33,11 +32,6 @@ class DDPG(AgentBase):
     (eq. 3.14), the actor by ascent of ``Q(s, mu(s))`` through the updated critic (3.16), then both
     targets (3.13). Prioritized replay uses one stream, ``|TD error|``. The learning rates follow the
     thesis text (``policy_lr`` for the actor, ``critic_lr`` for Q); the original code swapped them."""
-
-    obs_dim: int
-    action_low: tuple[float, ...]
-    action_high: tuple[float, ...]
-    config: Config
 
     num_streams = 1
     td_stream = CRITIC_STREAM

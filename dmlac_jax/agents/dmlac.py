@@ -13,7 +13,6 @@ from flax import struct
 
 from dmlac_jax import losses
 from dmlac_jax.agents.common import AgentBase, NetState, gradient_step, init_net, soft_update
-from dmlac_jax.config import Config
 from dmlac_jax.replay import ReplayState, Transition
 
 MODEL_STREAM, REWARD_STREAM, VALUE_STREAM = 0, 1, 2
@@ -39,11 +38,6 @@ class DMLAC(AgentBase):
     and value/policy streams draws its own minibatch (section 4.5); with uniform replay one minibatch
     serves all four, as in Algorithm 1.
     """
-
-    obs_dim: int
-    action_low: tuple[float, ...]
-    action_high: tuple[float, ...]
-    config: Config
 
     num_streams = 3
     td_stream = VALUE_STREAM

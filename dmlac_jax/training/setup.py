@@ -42,7 +42,7 @@ def build_exploration(config: Config, action_low, action_high) -> Exploration:
     return Exploration(
         action_low=tuple(float(x) for x in np.asarray(action_low).reshape(-1)),
         action_high=tuple(float(x) for x in np.asarray(action_high).reshape(-1)),
-        kind=config.exploration, warmup_steps=config.learning_starts, warmup=config.warmup,
+        kind=config.effective_exploration, warmup_steps=config.learning_starts, warmup=config.warmup,
         warmup_episodes=config.warmup_episodes,
         epsilon_horizon=config.schedule_horizon, epsilon_degree=config.epsilon_degree,
         step_offset=config.step_offset, ou_theta=config.ou_theta, ou_sigma=config.ou_sigma,
@@ -94,7 +94,7 @@ def learner_keys(config: Config) -> jax.Array:
 # Fields that fix the networks' shapes: an ``init=`` result must agree with the config on them
 # (bias_init only matters at initialisation).
 ARCH_FIELDS = ("policy_hidden", "value_hidden", "embed_dim", "sa_hidden", "embedding", "activation",
-               "policy_activation", "bounding", "predict_delta")
+               "policy_activation", "bounding", "predict_delta", "num_critics")
 
 
 def validate_env_spec(config: Config, obs_dim: int, low: np.ndarray, high: np.ndarray,

@@ -22,10 +22,11 @@ from dmlac_jax.training.state import Learner, LoopState, StepLog
 
 def act_step(parts: Components, learner: Learner, obs: jax.Array,
              t: jax.Array) -> tuple[jax.Array, Learner]:
-    """The executed action ``[A]`` for ``obs [S]`` at step ``t`` (greedy policy, then exploration)."""
+    """The executed action ``[A]`` for ``obs [S]`` at step ``t`` (the agent's behaviour action:
+    greedy, or a sample of a stochastic policy; then exploration)."""
     key, k_act = jax.random.split(learner.key)
-    greedy = parts.agent.act(learner.agent, obs)
-    action, explore = parts.exploration.select(learner.explore, k_act, greedy, t)
+    behaviour = parts.agent.behaviour_action(learner.agent, obs, k_act)
+    action, explore = parts.exploration.select(learner.explore, k_act, behaviour, t)
     return action, learner.replace(explore=explore, key=key)
 
 
