@@ -99,8 +99,13 @@ class SAC(AgentBase):
         deterministic action at ``s'`` and no entropy term (no random draw)."""
         q_apply = self.networks["q"].apply
         b = jax.tree.map(lambda x: jnp.asarray(x)[None], transition)
-        next_q = jnp.min(q_apply(state.q.target_params, b.next_obs, self.act(state, b.next_obs)), axis=0)
-        targets = b.reward + self.config.discount * (1.0 - b.terminated.astype(jnp.float32)) * next_q
+
+        def mode_action(params, obs, key):  # the mode, at log-probability 0: no entropy term
+            return self.act(state, obs), jnp.zeros(obs.shape[:-1], jnp.float32)
+
+        targets = losses.sac_critic_targets(
+            None, state.q.target_params, jnp.float32(0.0), b.reward, b.next_obs, b.terminated,
+            self.config.discount, None, policy_sample=mode_action, q_apply=q_apply)
         _, td_error = losses.sac_critic_loss(state.q.params, b.obs, b.action, targets, q_apply=q_apply)
         return td_error
 

@@ -168,23 +168,15 @@ class FixedTargetReacher(JaxEnv):
         return self._inner.spec
 
     def reset(self, key: jax.Array) -> tuple[Any, jax.Array]:
-        # Brax's `Reacher.reset` (brax 0.12-0.14) with the target written in place of the random
-        # one, so the physics is initialised once, not twice (halves the reset's trace). Same
-        # keys, same arm state, bit for bit, as `reset` + overwriting q[2:] + `pipeline_init`.
-        from brax.envs.base import State
-
         env = self._inner.brax_env
-        brax_sys = env.sys
-        _, k_q, k_qd = jax.random.split(key, 3)
-        q = brax_sys.init_q + jax.random.uniform(k_q, (brax_sys.q_size(),), minval=-0.1, maxval=0.1)
-        qd = jax.random.uniform(k_qd, (brax_sys.qd_size(),), minval=-0.005, maxval=0.005)
-        q = q.at[2:].set(jnp.asarray(self.target, q.dtype))
-        qd = qd.at[2:].set(0.0)
         with quiet_brax():
+            state = env.reset(key)
+            ps = state.pipeline_state
+            q = ps.q.at[2:].set(jnp.asarray(self.target, ps.q.dtype))
+            qd = ps.qd.at[2:].set(0.0)
             ps = env.pipeline_init(q, qd)
         obs = env._get_obs(ps)  # noqa: SLF001 - reuse Brax's observation code
-        reward, done, zero = jnp.zeros(3)
-        state = State(ps, obs, reward, done, {"reward_dist": zero, "reward_ctrl": zero})
+        state = state.replace(pipeline_state=ps, obs=obs)
         return state, obs.astype(jnp.float32)
 
     def step(self, state: Any, action: jax.Array, key: jax.Array) -> tuple[Any, TimeStep]:

@@ -64,7 +64,7 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
     act = jax.jit(jax.vmap(partial(act_step, parts), in_axes=(0, 0, None)), donate_argnums=(0,))
     learn = jax.jit(jax.vmap(partial(learn_step, parts), in_axes=(0, 0, 0, None)), donate_argnums=(0,))
 
-    obs = np.stack([_checked(config, 0, i, lambda: env.reset()) for i, env in enumerate(envs)])
+    obs = np.stack([_checked(config, 0, i, env.reset) for i, env in enumerate(envs)])
     episode_return = np.zeros(config.num_seeds)
     episode_length = np.zeros(config.num_seeds, np.int64)
 
