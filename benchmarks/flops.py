@@ -122,7 +122,7 @@ class Matmul:
     m: int
     k: int
     n: int
-    count: int = 1
+    count: float = 1
 
     @property
     def flops(self) -> int:
@@ -436,6 +436,7 @@ def hlo_stats(hlo_text: str) -> dict[str, Any]:
 
     dot_flops = dot_once = 0.0
     dots = 0
+    dot_shapes: list[dict] = []
     by_cat: dict[str, float] = defaultdict(float)
     by_cat_once: dict[str, float] = defaultdict(float)
     executed: Counter = Counter()
@@ -462,6 +463,13 @@ def hlo_stats(hlo_text: str) -> dict[str, Any]:
                 continue
             contract = [int(d) for d in cm.group(1).split(",") if d]
             f = 2.0 * _prod(out) * _prod(lhs_dims[d] for d in contract)
+            bm = re.search(r"lhs_batch_dims=\{([\d,]*)\}", ins["attrs"])
+            batch = [int(d) for d in bm.group(1).split(",") if d] if bm else []
+            k = _prod(lhs_dims[d] for d in contract)
+            m = _prod(lhs_dims[d] for d in range(len(lhs_dims)) if d not in contract and d not in batch)
+            nb = _prod(lhs_dims[d] for d in batch)
+            dot_shapes.append({"m": int(m), "k": int(k), "n": int(_prod(out) // max(nb * m, 1)),
+                               "batch": int(nb), "runs": w})
             dots += 1
             dot_flops += f * w
             dot_once += f * w1
@@ -485,4 +493,17 @@ def hlo_stats(hlo_text: str) -> dict[str, Any]:
                                                           key=lambda kv: -kv[1] * kv[0][1] * _nbytes(kv[0][0]))[:8]],
         "while_loops": whiles,
         "unknown_trip_counts": unknown,
+        "dot_shapes": dot_shapes,  # every dot: [m, k] x [k, n] (times `batch`), run `runs` times
     }
+
+
+def hlo_matmuls(hlo_text: str, per: float = 1.0) -> list[Matmul]:
+    """The matrix products of a compiled program read off its optimised HLO (:func:`hlo_stats`):
+    one :class:`Matmul` ``[m, k] x [k, n]`` per dot, ``count = batch * runs / per`` (``per``: the
+    calls the program makes, e.g. U updates). For agents without an analytic count (``mbac``)."""
+    out = []
+    for i, d in enumerate(hlo_stats(hlo_text)["dot_shapes"]):
+        count = d["batch"] * d["runs"] / per
+        if count > 0 and d["m"] * d["k"] * d["n"] > 0:
+            out.append(Matmul("hlo", "hlo", f"dot{i}", "hlo", d["m"], d["k"], d["n"], count))
+    return out

@@ -4,6 +4,7 @@
     python benchmarks/roofline.py                        # thesis sizes, all parts, one seed
     python benchmarks/roofline.py --seeds 5 --json results/roofline.json   # 5 seeds on 5 CPU devices
     python benchmarks/roofline.py --seeds 5 --devices 1    # 5 seeds vmapped on one device
+    python benchmarks/roofline.py --variants mbac --skip-replay   # the model-based agent (pendulum-v1)
     python benchmarks/roofline.py --variants dmlac1 --calls 3 --set batch_size=32 \
         --set 'policy_hidden=[32,32]' --set 'value_hidden=[32,32]' --set embed_dim=32 \
         --set 'sa_hidden=[32]' --set replay_capacity=1000     # a tiny smoke run
@@ -37,7 +38,8 @@ from typing import Any
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import _common as C  # noqa: E402
-from flops import hlo_stats, matmul_flops, matmuls, param_counts, update_flops, xla_cost_flops  # noqa: E402,F401
+from flops import (hlo_matmuls, hlo_stats, matmul_flops, matmuls, param_counts, update_flops,  # noqa: E402,F401
+                   xla_cost_flops)
 
 # The thesis' 5-seed Pendulum protocol: 2,500 steps, learning starts at 256, U = 10.
 PROTOCOL = {"total_steps": 2_500, "learning_starts": 256, "updates_per_step": 10, "seeds": 5}
@@ -325,6 +327,43 @@ def analyse_variant(name: str, overrides: dict[str, Any], obs_dim: int, action_d
     return out
 
 
+def analyse_hlo_variant(name: str, overrides: dict[str, Any], args) -> dict[str, Any]:
+    """``mbac[-<preset>]`` (default preset ``pendulum-v1``), one seed: an agent without an analytic
+    FLOP count. Its matrix products are read off the compiled update's optimised HLO
+    (``flops.hlo_matmuls``, loop trip counts included), timed shape by shape as in (b), and
+    interleaved with the update as in (c). The fraction is the products' time at those rates over
+    the update's measured time."""
+    from dmlac_jax import Config
+
+    _, _, preset = name.partition("-")
+    config = Config.preset(preset or "pendulum-v1", **overrides)
+    obs_dim, action_dim = ENV_DIMS.get(config.env, (3, 1))
+    u = config.updates_per_step
+    _, compiled, state, replay, compile_s = build_update(config, obs_dim, action_dim, 1, 1)
+    records = hlo_matmuls(compiled.as_text(), per=u)
+    roof = SameShapesRoofline(records, 1, devices=1)
+    timing = time_update(compiled, state, replay, args.calls, 1, roof, 1)
+    per_update = timing["median_s"] / u
+    rates = roof.summary()
+    mm = sum(r.flops for r in records)
+    return {"variant": name, "kind": "hlo", "config": config.to_dict(), "compile_s": compile_s,
+            "hlo_dot_flops_per_update": mm, "products_per_update": sum(r.count for r in records),
+            "timing": {**timing, "per_update_s": per_update, "achieved_gflops": mm / per_update / 1e9},
+            "matmul_rates": rates,
+            "roofline": {"same_shapes_gflops": mm / rates["median_s"] / 1e9,
+                         "matmul_time_per_update_s": rates["median_s"],
+                         "roofline_fraction": rates["median_s"] / per_update}}
+
+
+def report_hlo(r: dict[str, Any]) -> str:
+    t, roof = r["timing"], r["roofline"]
+    return (f"{r['variant']}: one update {1e3 * t['per_update_s']:.2f} ms (median of {len(t['times_s'])} calls), "
+            f"{r['hlo_dot_flops_per_update'] / 1e9:.3f} GFLOP of matrix products ({r['products_per_update']:.0f} "
+            f"products) -> {t['achieved_gflops']:.1f} GFLOP/s; the same shapes alone run at "
+            f"{roof['same_shapes_gflops']:.1f} GFLOP/s ({1e3 * roof['matmul_time_per_update_s']:.2f} ms): "
+            f"roofline fraction {roof['roofline_fraction']:.2f}")
+
+
 def report(results: list[dict[str, Any]], reference: dict[str, Any] | None) -> str:
     lines, seen = [], set()
     for r in results:
@@ -449,7 +488,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--variants", default=",".join(DEFAULT_VARIANTS),
-                   help="comma list of <ddpg|dmlac<n>>[-uniform] (default: %(default)s)")
+                   help="comma list of <ddpg|dmlac<n>>[-uniform] or mbac[-<preset>] (default: %(default)s)")
     p.add_argument("--env", default="pendulum", choices=sorted(ENV_DIMS),
                    help="observation/action sizes to use (default: %(default)s = 3/1)")
     p.add_argument("--calls", type=int, default=20, help="timed calls per measurement (default: %(default)s)")
@@ -484,10 +523,18 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     reference = None if args.skip_matmul else reference_matmul(args.calls)
     results = []
+    hlo_results = []
     for name in [v.strip() for v in args.variants.split(",") if v.strip()]:
         print(f"... {name}", flush=True)
-        results.append(analyse_variant(name, overrides, obs_dim, action_dim, args))
-    print(report(results, reference))
+        if name.startswith("mbac"):
+            hlo_results.append(analyse_hlo_variant(name, overrides, args))
+        else:
+            results.append(analyse_variant(name, overrides, obs_dim, action_dim, args))
+    if results:
+        print(report(results, reference))
+    for r in hlo_results:
+        print(report_hlo(r))
+    results += hlo_results
     payload = {"benchmark": "roofline", "machine": C.machine_info(), "args": vars(args),
                "total_wall_s": time.perf_counter() - t0, "protocol": {**PROTOCOL, "updates": PROTOCOL_UPDATES},
                "reference_matmul": reference, "results": results}

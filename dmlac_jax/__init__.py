@@ -1,6 +1,6 @@
-"""dmlac-jax: DMLAC (Kuna, 2017) and DDPG as pure, jitted JAX functions.
+"""dmlac-jax: DMLAC (Kuna, 2017), its model-based generalisation (mbac), DDPG and SAC as pure, jitted JAX functions.
 
-Public API: :class:`Config` (with thesis presets), :func:`train`, :func:`evaluate`,
+Public API: :class:`Config` (with presets), :func:`train`, :func:`evaluate`,
 :class:`TrainResult`, :func:`use_cpu_devices` (several seeds on a CPU run fastest on
 several CPU devices); the building blocks live in ``networks``, ``losses``, ``replay``,
 ``exploration``, ``agents`` and ``envs``.

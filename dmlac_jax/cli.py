@@ -325,13 +325,13 @@ def cmd_presets(args) -> int:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dmlac-jax", description="DMLAC (Kuna, 2017) and DDPG in JAX.")
+    p = argparse.ArgumentParser(prog="dmlac-jax", description="DMLAC (Kuna, 2017), its model-based generalisation, DDPG and SAC in JAX.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     t = sub.add_parser("train", help="train and write a run directory",
                        description="Train num_seeds seeds of one config and write a run directory.")
-    t.add_argument("--preset", choices=sorted(PRESETS), help="start from a thesis preset (default: Config())")
-    t.add_argument("--algo", help="dmlac or ddpg")
+    t.add_argument("--preset", choices=sorted(PRESETS), help="start from a preset: a thesis experiment or a standard-protocol task (default: Config())")
+    t.add_argument("--algo", help="dmlac, ddpg, sac or mbac (the model-based agent)")
     t.add_argument("--env", help="pendulum, pendulum-episodic, mountaincar, reacher, brax:<name> or a Gymnasium id")
     t.add_argument("--seeds", type=int, help="number of seeds (num_seeds)")
     t.add_argument("--steps", type=int, help="environment steps (total_steps)")
@@ -363,7 +363,7 @@ def make_parser() -> argparse.ArgumentParser:
     e.add_argument("--eval-seed", type=int, default=10_000)
     e.set_defaults(func=cmd_evaluate)
 
-    pr = sub.add_parser("presets", help="list the thesis presets")
+    pr = sub.add_parser("presets", help="list the presets (thesis experiments, standard-protocol tasks)")
     pr.add_argument("name", nargs="?", choices=sorted(PRESETS), help="print this preset's full config")
     pr.add_argument("--fields", action="store_true", help="list every Config field with type and default")
     pr.set_defaults(func=cmd_presets)

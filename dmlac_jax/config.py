@@ -1,4 +1,4 @@
-"""Run configuration: one frozen :class:`Config`, the thesis presets, and up-front validation.
+"""Run configuration: one frozen :class:`Config`, the presets, and up-front validation.
 
 Every field is checked when a ``Config`` is built, so a bad value fails with a ``ValueError`` that
 names the field before anything is compiled. Environment-dependent checks (action space, shapes)
@@ -15,8 +15,15 @@ from typing import Any
 
 import numpy as np
 
-ALGOS = ("dmlac", "ddpg", "sac")
-REPLAYS = ("prioritized", "uniform")
+ALGOS = ("dmlac", "ddpg", "sac", "mbac")
+MODEL_KINDS = ("gaussian", "deterministic")
+MODEL_MEMBERS = ("random", "mean")
+TERMINATIONS = ("learned", "none")
+POLICY_KINDS = ("gaussian", "deterministic")
+VALUE_KINDS = ("q", "v")
+CRITIC_TARGETS = ("min", "mean")
+MATMUL_PRECISIONS = ("default", "high", "highest")
+REPLAYS = ("auto", "prioritized", "uniform")
 NEW_PRIORITIES = ("max", "error")
 TD_PRIORITIES = ("abs", "clipped")
 TIME_LIMITS = ("auto", "none", "standard")
@@ -45,11 +52,10 @@ class Config:
     lam: float = 0.5
     tau: float = 0.01
     policy_lr: float = 1e-4
-    critic_lr: float = 1e-3  # V (DMLAC) or Q (DDPG)
-    model_lr: float = 1e-3  # transition and reward models (DMLAC)
+    critic_lr: float = 1e-3  # V (DMLAC, mbac) or Q (DDPG, SAC, mbac)
 
     # Replay (sections 3.2, 3.3, 4.5).
-    replay: str = "prioritized"
+    replay: str = "auto"  # "prioritized", "uniform", or "auto": uniform for mbac, else prioritized
     replay_capacity: int = 100_000
     per_alpha: float = 0.6
     per_beta: float = 0.4
@@ -101,6 +107,35 @@ class Config:
     target_entropy: float | None = None  # None: -(action dimensions)
     log_std_bounds: tuple[float, float] = (-5.0, 2.0)
 
+    # The model-based agent (algo="mbac", docs/MBAC.md): DMLAC generalised to an ensemble of
+    # (Gaussian) models, a stochastic policy trained through the model over `horizon` steps, and an
+    # ensemble of V or Q with targets imagined in the model. The critic ensemble has `num_critics`
+    # members; `n_step` and `lam` set its imagined lambda-return targets.
+    ensemble_size: int = 5  # K model members, each trained on its own minibatch
+    model_kind: str = "gaussian"  # "gaussian" (NLL, bounded log-variance) or "deterministic" (MSE)
+    model_hidden: tuple[int, ...] = (200, 200, 200)
+    model_activation: str = "silu"
+    model_lr: float = 1e-3  # transition and reward models (DMLAC), the ensemble (mbac)
+    model_member: str = "random"  # per imagined step and sample: a "random" member, or the "mean"
+    model_log_var_bounds: tuple[float, float] = (-10.0, 0.5)
+    normalize: bool = True  # model inputs and targets (state changes, rewards) by running statistics
+    termination: str = "learned"  # "learned": a continuation model masks imagined steps; "none"
+    policy_kind: str = "gaussian"  # "gaussian" (tanh-Gaussian, tuned temperature) or "deterministic"
+    horizon: int = 5  # H of the pathwise actor objective (eq. 4.8 is H = 1)
+    actor_lambda: float | None = None  # None: the H-step objective; a number: lam-weighted over 1..H
+    value_kind: str = "q"  # "q" or "v" (the thesis)
+    critic_target: str = "min"  # of a random pair of target critics: "min" or "mean"
+
+    # Stabilisers. layer_norm: LayerNorm before every hidden activation of the critics (SAC, mbac)
+    # and models (mbac). grad_clip: clip every gradient to this global norm. reset_every: re-initialise
+    # the policy, critics and temperature every this many updates (mbac; Nikishin et al. 2022).
+    layer_norm: bool = False
+    grad_clip: float | None = None
+    reset_every: int | None = None
+    # jax_default_matmul_precision of the training programs ("highest": full float32 products on
+    # accelerators, where pathwise gradients through the model can otherwise lose precision).
+    matmul_precision: str = "default"
+
     # Periodic evaluation of the greedy policy in a Gymnasium env (beyond the thesis protocol).
     eval_every: int | None = None  # environment steps between evaluations; None: never
     eval_env: str | None = None  # Gymnasium id; None: the counterpart of env (see GYMNASIUM_COUNTERPARTS)
@@ -121,7 +156,8 @@ class Config:
             if isinstance(value, np.generic):
                 object.__setattr__(self, f.name, value.item())
         # Tuples survive JSON round trips and CLI parsing as lists; normalise them.
-        for name in ("policy_hidden", "value_hidden", "sa_hidden", "obs_scale", "reacher_target", "log_std_bounds"):
+        for name in ("policy_hidden", "value_hidden", "sa_hidden", "obs_scale", "reacher_target", "log_std_bounds",
+                     "model_hidden", "model_log_var_bounds"):
             value = getattr(self, name)
             if isinstance(value, list):
                 object.__setattr__(self, name, tuple(value))
@@ -131,7 +167,8 @@ class Config:
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "Config":
-        """A thesis preset (see :data:`PRESETS`) with ``overrides`` applied."""
+        """A preset (see :data:`PRESETS`: the thesis experiments and the standard-protocol tasks) with
+        ``overrides`` applied."""
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
         fields = {**PRESETS[name], **overrides}
@@ -144,10 +181,20 @@ class Config:
 
     @property
     def effective_exploration(self) -> str:
-        """What ``exploration`` means (``"auto"``: ``"none"`` for SAC, else ``"epsilon_greedy"``)."""
+        """What ``exploration`` means. ``"auto"``: ``"none"`` for SAC and mbac's Gaussian policy
+        (they explore by sampling), ``"gaussian"`` for mbac's deterministic policy, else ``"epsilon_greedy"``."""
         if self.exploration != "auto":
             return self.exploration
+        if self.algo == "mbac":
+            return "none" if self.policy_kind == "gaussian" else "gaussian"
         return "none" if self.algo == "sac" else "epsilon_greedy"
+
+    @property
+    def effective_replay(self) -> str:
+        """``"prioritized"`` or ``"uniform"``: what ``replay`` means (``"auto"``: uniform for mbac)."""
+        if self.replay != "auto":
+            return self.replay
+        return "uniform" if self.algo == "mbac" else "prioritized"
 
     @property
     def effective_time_limit(self) -> str:
@@ -255,6 +302,7 @@ def validate(c: Config) -> None:
              "log_std_bounds", c.log_std_bounds, "must be a (low, high) pair with low < high")
     _require(c.algo != "sac" or c.bounding == "invert", "bounding", c.bounding,
              "does not apply to SAC (its tanh-Gaussian policy bounds its actions itself); leave the default")
+    _validate_mbac(c, is_int, is_num)
     _require(c.warmup in WARMUPS, "warmup", c.warmup, f"must be one of {WARMUPS}")
     _require(c.num_devices is None or (is_int(c.num_devices) and c.num_devices >= 1), "num_devices",
              c.num_devices, "must be None or a positive integer")
@@ -281,6 +329,46 @@ def validate(c: Config) -> None:
     _require(c.reacher_target is None or (isinstance(c.reacher_target, tuple) and len(c.reacher_target) == 2
                                           and all(is_num(x) for x in c.reacher_target)),
              "reacher_target", c.reacher_target, "must be None or an (x, y) pair")
+
+
+def _validate_mbac(c: Config, is_int, is_num) -> None:
+    from dmlac_jax.networks import ACTIVATIONS
+
+    _require(is_int(c.ensemble_size) and c.ensemble_size >= 1, "ensemble_size", c.ensemble_size,
+             "must be a positive integer")
+    _require(is_int(c.horizon) and c.horizon >= 1, "horizon", c.horizon, "must be a positive integer")
+    for name, options in (("model_kind", MODEL_KINDS), ("model_member", MODEL_MEMBERS),
+                          ("termination", TERMINATIONS), ("policy_kind", POLICY_KINDS),
+                          ("value_kind", VALUE_KINDS), ("critic_target", CRITIC_TARGETS),
+                          ("matmul_precision", MATMUL_PRECISIONS)):
+        _require(getattr(c, name) in options, name, getattr(c, name), f"must be one of {options}")
+    _require(isinstance(c.model_hidden, tuple) and len(c.model_hidden) >= 1
+             and all(is_int(w) and w >= 1 for w in c.model_hidden), "model_hidden", c.model_hidden,
+             "must be a non-empty tuple of positive layer widths")
+    _require(c.model_activation in ACTIVATIONS, "model_activation", c.model_activation,
+             f"must be one of {sorted(ACTIVATIONS)}")
+    b = c.model_log_var_bounds
+    _require(isinstance(b, tuple) and len(b) == 2 and all(is_num(x) for x in b) and b[0] < b[1],
+             "model_log_var_bounds", b, "must be a (low, high) pair with low < high")
+    _require(c.actor_lambda is None or (is_num(c.actor_lambda) and 0 <= c.actor_lambda <= 1), "actor_lambda",
+             c.actor_lambda, "must be None or a number in [0, 1]")
+    _require(c.grad_clip is None or (is_num(c.grad_clip) and c.grad_clip > 0), "grad_clip", c.grad_clip,
+             "must be None or a positive number")
+    _require(c.reset_every is None or (is_int(c.reset_every) and c.reset_every >= 1), "reset_every",
+             c.reset_every, "must be None or a positive integer (updates between resets)")
+    for name in ("normalize", "layer_norm"):
+        _require(isinstance(getattr(c, name), bool), name, getattr(c, name), "must be a bool")
+    if c.algo != "mbac":
+        _require(c.reset_every is None, "reset_every", c.reset_every, "applies to algo='mbac' only")
+        return
+    _require(c.effective_replay == "uniform", "replay", c.replay,
+             "algo='mbac' draws uniform minibatches (each model member its own); set replay='uniform' or 'auto'")
+    _require(c.bounding == "invert", "bounding", c.bounding,
+             "does not apply to mbac (its policies are tanh-bounded); leave the default")
+    _require(c.model_kind == "gaussian" or c.model_log_var_bounds == (-10.0, 0.5), "model_log_var_bounds",
+             c.model_log_var_bounds, "applies to model_kind='gaussian' only")
+    _require(c.policy_kind == "gaussian" or c.target_entropy is None, "target_entropy", c.target_entropy,
+             "applies to policy_kind='gaussian' only (a deterministic policy has no entropy)")
 
 
 # Facts from the thesis and its notebooks (../shared/reference/original-implementation-notes.md).
@@ -314,6 +402,30 @@ PRESETS: dict[str, dict[str, Any]] = {
                              n_step=1, exploration="epsilon_greedy", epsilon_degree=4.0,
                              epsilon_horizon=10_000, reacher_target=(0.109, -0.179), brax_backend="generalized"),
 }
+
+# The standard Gymnasium protocol (beyond the thesis): Gymnasium's time limits, truncation
+# bootstraps and termination does not, the deterministic policy evaluated in the real Gymnasium
+# env every 1,000 steps (10 episodes). The default algo is the model-based agent; algo="sac" and
+# algo="ddpg" take the same preset as it is (the mbac-only fields are ignored by them).
+# Pendulum and MountainCar train on the pure-JAX ports of the Gymnasium envs (the same dynamics,
+# vmapped seeds); Reacher and HalfCheetah on Gymnasium's MuJoCo envs through the host loop.
+_STANDARD = dict(algo="mbac", time_limit="standard", replay="uniform", replay_capacity=1_000_000,
+                 discount=0.99, tau=0.005, batch_size=256, learning_starts=256, updates_per_step=1,
+                 policy_lr=3e-4, critic_lr=3e-4, model_lr=1e-3, alpha_lr=3e-4, activation="relu",
+                 embedding=False, policy_hidden=(128, 128), embed_dim=128, sa_hidden=(128,),
+                 value_hidden=(128, 128), model_hidden=(128, 128, 128), ensemble_size=5, horizon=5,
+                 n_step=1, lam=0.95, eval_every=1_000, eval_episodes=10)
+
+PRESETS.update({
+    "pendulum-v1": dict(_STANDARD, env="pendulum", total_steps=10_000, replay_capacity=10_000, updates_per_step=3,
+                        batch_size=128, model_hidden=(128, 128)),
+    "mountaincar-v0": dict(_STANDARD, env="mountaincar", total_steps=20_000, replay_capacity=20_000,
+                           warmup="ou", warmup_episodes=1),
+    "reacher-v5": dict(_STANDARD, env="Reacher-v5", total_steps=20_000, replay_capacity=20_000),
+    "halfcheetah-v5": dict(_STANDARD, env="HalfCheetah-v5", total_steps=50_000, replay_capacity=50_000,
+                           policy_hidden=(256, 256), embed_dim=256, sa_hidden=(256,), value_hidden=(256, 256),
+                           model_hidden=(200, 200, 200, 200), layer_norm=True),
+})
 
 REACHER_TARGET_BOTTOM_RIGHT = (0.109, -0.179)
 REACHER_TARGET_UPPER_LEFT = (-0.159, 0.069)

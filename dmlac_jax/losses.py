@@ -156,20 +156,32 @@ def lambda_return(
     its limit (the plain mean of the ``i``-step returns) at ``lam = 1``; ``lam = 0`` gives the
     1-step return. Returns ``[...]``.
     """
+    return lambda_weighted(i_step_returns(rewards, bootstrap_values, discount), lam)
+
+
+def i_step_returns(rewards: jax.Array, bootstrap_values: jax.Array, discount: float | jax.Array) -> jax.Array:
+    """``[n, ...]``: every ``i``-step return of eq. 4.9, ``R~^i = sum_{k<=i} (prod_{j<k} gamma_j) r~_k
+    + (prod_{j<=i} gamma_j) V'(s~_i)`` for ``i = 1..n``, with per-step discounts ``gamma_k`` (a
+    scalar, or broadcastable to ``rewards [n, ...]``: a continuation probability times gamma)."""
     rewards = jnp.asarray(rewards)
     bootstrap_values = jnp.asarray(bootstrap_values)
     chex.assert_equal_shape([rewards, bootstrap_values])
-    n = rewards.shape[0]
     discount = jnp.broadcast_to(jnp.asarray(discount, rewards.dtype), rewards.shape)
     # Pi_{k<=i} gamma_k multiplies V'(s~_i); Pi_{k<i} gamma_k multiplies r~_i.
     discount_through = jnp.cumprod(discount, axis=0)
     discount_before = jnp.concatenate([jnp.ones_like(discount[:1]), discount_through[:-1]], axis=0)
-    i_step_returns = jnp.cumsum(discount_before * rewards, axis=0) + discount_through * bootstrap_values
-    # lam^{i-1} by a running product, so lam = 0 (0^0 = 1) has a finite gradient as well.
-    lam = jnp.asarray(lam, rewards.dtype)
-    lam_powers = jnp.concatenate([jnp.ones((1,), rewards.dtype), jnp.cumprod(jnp.full((n - 1,), lam))])
-    lam_weights = (lam_powers / jnp.sum(lam_powers)).reshape((n,) + (1,) * (rewards.ndim - 1))
-    return jnp.sum(lam_weights * i_step_returns, axis=0)
+    return jnp.cumsum(discount_before * rewards, axis=0) + discount_through * bootstrap_values
+
+
+def lambda_weighted(returns: jax.Array, lam: float | jax.Array) -> jax.Array:
+    """``sum_i lam^i returns[i] / sum_i lam^i`` over the leading axis ``[n, ...] -> [...]``
+    (``lam = 0``: ``returns[0]``; ``lam = 1``: their mean)."""
+    n = returns.shape[0]
+    # lam^i by a running product, so lam = 0 (0^0 = 1) has a finite gradient as well.
+    lam = jnp.asarray(lam, returns.dtype)
+    lam_powers = jnp.concatenate([jnp.ones((1,), returns.dtype), jnp.cumprod(jnp.full((n - 1,), lam))])
+    lam_weights = (lam_powers / jnp.sum(lam_powers)).reshape((n,) + (1,) * (returns.ndim - 1))
+    return jnp.sum(lam_weights * returns, axis=0)
 
 
 def dmlac_value_targets(
@@ -363,3 +375,191 @@ def sac_temperature_loss(log_alpha: jax.Array, log_prob: jax.Array,
     """``-log(alpha) mean_b (log pi(a_b|s_b) + H_target)``: descent raises alpha while the policy's
     entropy ``-E[log pi]`` is below the target and lowers it above. Returns ``(loss, alpha)``."""
     return -log_alpha * jnp.mean(sg(log_prob) + target_entropy), jnp.exp(log_alpha)
+
+
+# ------------------------------------------------------------------- model-based agent (mbac)
+# The generalisation of DMLAC (dmlac_jax.agents.mbac): an ensemble of (Gaussian) models with a
+# continuation head, a policy (deterministic or tanh-Gaussian) trained through the model over H
+# steps, and an ensemble of V or Q. ``policy_sample(obs [B, S], key) -> (action [B, A], log_prob [B])``
+# (log_prob 0 for a deterministic policy) and ``model_step(obs, action, key) -> (next_obs [B, S],
+# reward [B], continuation [B])`` are closures over their (fixed) parameters.
+
+
+def gaussian_nll(mean: jax.Array, log_var: jax.Array, target: jax.Array) -> jax.Array:
+    """``[...]``: ``-log N(target; mean, exp(log_var))`` summed over the last axis,
+    ``1/2 sum_d [(t_d - m_d)^2 exp(-v_d) + v_d + log(2 pi)]``."""
+    chex.assert_equal_shape([mean, log_var, target])
+    return 0.5 * jnp.sum(jnp.square(target - mean) * jnp.exp(-log_var) + log_var + jnp.log(2.0 * jnp.pi), axis=-1)
+
+
+def binary_cross_entropy(logit: jax.Array, label: jax.Array) -> jax.Array:
+    """``[...]``: ``-[y log sigmoid(x) + (1 - y) log(1 - sigmoid(x))]``, stable for large ``|x|``."""
+    label = label.astype(logit.dtype)
+    return jax.nn.softplus(logit) - label * logit
+
+
+def model_ensemble_loss(
+    params: Params,
+    targets: jax.Array,
+    continues: jax.Array,
+    *,
+    member_apply: Callable,
+    gaussian: bool,
+    learned_termination: bool,
+) -> tuple[jax.Array, jax.Array]:
+    """``sum_k mean_b [l(k, b)]`` over the ``K`` members, each on its own minibatch, with
+    ``l = gaussian_nll`` (or ``1/2 ||y - m||^2`` for a deterministic model) of the normalised
+    targets ``[K, B, D]``, plus the continuation head's binary cross-entropy against
+    ``continues [K, B]`` (``1 - terminated``) when termination is learned.
+
+    ``member_apply(params) -> (mean, log_var [K, B, D], logit [K, B])``. A member's loss depends on
+    its own parameters only, so its gradient reaches that member alone. Returns
+    ``(loss, mse [K])``: each member's mean squared error of the means (normalised units)."""
+    chex.assert_rank([targets, continues], [3, 2])
+    mean, log_var, logit = member_apply(params)
+    chex.assert_equal_shape([mean, targets])
+    fit = gaussian_nll(mean, log_var, targets) if gaussian else 0.5 * jnp.sum(jnp.square(targets - mean), axis=-1)
+    per_sample = fit + (binary_cross_entropy(logit, continues) if learned_termination else 0.0)
+    mse = jnp.mean(jnp.square(targets - mean), axis=(1, 2))
+    return jnp.sum(jnp.mean(per_sample, axis=1)), mse
+
+
+def imagine_batch(
+    start_obs: jax.Array,
+    horizon: int,
+    key: jax.Array,
+    *,
+    policy_sample: Callable,
+    model_step: Callable,
+) -> dict[str, jax.Array]:
+    """``horizon`` imagined steps from ``start_obs [B, S]`` (a ``lax.scan`` over steps, the batch
+    stepped together so that :meth:`~dmlac_jax.models.ModelEnsemble.step` can give each sample its
+    own member). ``a~_j ~ pi(s~_j)``, ``(s~_{j+1}, r~_j, c_j) = model(s~_j, a~_j)``; one more
+    action is drawn at ``s~_H``. Returns time-major ``states [H+1, B, S]`` (``s~_0..s~_H``),
+    ``actions [H+1, B, A]``, ``log_probs [H+1, B]``, ``rewards [H, B]``, ``continuations [H, B]``."""
+    chex.assert_rank(start_obs, 2)
+
+    def step(obs, k):
+        k_pi, k_model = jax.random.split(k)
+        action, log_prob = policy_sample(obs, k_pi)
+        next_obs, reward, cont = model_step(obs, action, k_model)
+        return next_obs, (obs, action, log_prob, reward, cont)
+
+    keys = jax.random.split(key, horizon + 1)
+    last_obs, (states, actions, log_probs, rewards, conts) = jax.lax.scan(step, start_obs, keys[:horizon])
+    last_action, last_log_prob = policy_sample(last_obs, keys[horizon])
+    return {"states": jnp.concatenate([states, last_obs[None]]),
+            "actions": jnp.concatenate([actions, last_action[None]]),
+            "log_probs": jnp.concatenate([log_probs, last_log_prob[None]]),
+            "rewards": rewards, "continuations": conts}
+
+
+def soft_i_step_returns(rollout: dict[str, jax.Array], bootstrap: jax.Array, alpha: float | jax.Array,
+                        discount: float | jax.Array) -> jax.Array:
+    """``[H, B]``: the ``i``-step returns (``i = 1..H``) of an :func:`imagine_batch` rollout with the
+    soft rewards ``r~_j - alpha log pi(a~_j|s~_j)``, per-step discounts ``gamma c_j`` (so nothing
+    after an imagined termination counts) and ``bootstrap [H, B]`` the values of ``s~_1..s~_H``."""
+    soft_rewards = rollout["rewards"] - alpha * rollout["log_probs"][:-1]
+    return i_step_returns(soft_rewards, bootstrap, discount * rollout["continuations"])
+
+
+def pathwise_actor_loss(
+    policy_params: Params,
+    start_obs: jax.Array,
+    alpha: float | jax.Array,
+    discount: float | jax.Array,
+    horizon: int,
+    key: jax.Array,
+    lam: float | None = None,
+    *,
+    policy_sample: Callable,
+    model_step: Callable,
+    terminal_value: Callable,
+) -> tuple[jax.Array, jax.Array]:
+    """The H-step pathwise objective through the model, negated for descent:
+
+        J(s_0) = sum_{j<H} gamma^j C_j (r~_j - alpha log pi(a~_j|s~_j)) + gamma^H C_H v(s~_H, a~_H)
+
+    with ``C_j = prod_{k<j} c_k`` the imagined continuation and ``v`` = ``terminal_value(states,
+    actions, log_probs) [H, B]`` (``V(s)``, or ``Q(s, a) - alpha log pi(a|s)``) at ``s~_1..s~_H``.
+    ``lam=None`` takes the H-step objective alone; a number ``lam`` weights the ``h``-step
+    objectives ``h = 1..H`` by ``lam^(h-1)`` (normalised). At H = 1 with a deterministic policy and
+    V this is eq. 4.8. Gradients reach ``policy_params`` only (``policy_sample(params, obs, key)``;
+    the model and the values are fixed closures). Returns ``(loss, (objective [B], log_prob_0 [B]))``."""
+    chex.assert_rank(start_obs, 2)
+    rollout = imagine_batch(start_obs, horizon, key, policy_sample=lambda o, k: policy_sample(policy_params, o, k),
+                            model_step=model_step)
+    if lam is None:  # only s~_H is bootstrapped: the value of the earlier states is not computed
+        soft_rewards = rollout["rewards"] - alpha * rollout["log_probs"][:-1]
+        discounts = discount * rollout["continuations"]
+        before = jnp.concatenate([jnp.ones_like(discounts[:1]), jnp.cumprod(discounts, axis=0)[:-1]])
+        tail = terminal_value(rollout["states"][-1:], rollout["actions"][-1:], rollout["log_probs"][-1:])[0]
+        objective = jnp.sum(before * soft_rewards, axis=0) + jnp.prod(discounts, axis=0) * tail
+    else:
+        values = terminal_value(rollout["states"][1:], rollout["actions"][1:], rollout["log_probs"][1:])
+        objective = lambda_weighted(soft_i_step_returns(rollout, values, alpha, discount), lam)
+    return -jnp.mean(objective), (objective, rollout["log_probs"][0])
+
+
+def imagined_value_targets(
+    start_obs: jax.Array,
+    n_step: int,
+    lam: float | jax.Array,
+    alpha: float | jax.Array,
+    discount: float | jax.Array,
+    key: jax.Array,
+    *,
+    policy_sample: Callable,
+    model_step: Callable,
+    bootstrap_value: Callable,
+) -> jax.Array:
+    """``[B]`` targets of V: eqs. 4.9-4.10 generalised. From real ``start_obs`` imagine ``n_step``
+    steps with the (current) policy and the model; the ``i``-step returns use soft rewards, the
+    continuation-masked discounts ``gamma c_j`` and ``bootstrap_value(states [n, B, S]) [n, B]``
+    (the target V of ``s~_1..s~_n``); their lambda-return (:func:`lambda_weighted`). Constant."""
+    rollout = imagine_batch(start_obs, n_step, key, policy_sample=policy_sample, model_step=model_step)
+    returns = soft_i_step_returns(rollout, bootstrap_value(rollout["states"][1:]), alpha, discount)
+    return sg(lambda_weighted(returns, lam))
+
+
+def imagined_q_targets(
+    reward: jax.Array,
+    next_obs: jax.Array,
+    terminated: jax.Array,
+    n_step: int,
+    lam: float | jax.Array,
+    alpha: float | jax.Array,
+    discount: float | jax.Array,
+    key: jax.Array,
+    *,
+    policy_sample: Callable,
+    model_step: Callable,
+    bootstrap_q: Callable,
+) -> jax.Array:
+    """``[B]`` targets of Q for real transitions: ``y = r + gamma (1 - terminated) G(s')`` where
+    ``G(s')`` is the lambda-return (weights ``lam^i``, ``i = 0..n-1``) of the ``i``-step soft
+    returns imagined from ``s'`` over ``n - 1`` model steps, each bootstrapped with
+    ``bootstrap_q(states, actions) - alpha log pi``. ``n_step = 1`` is SAC's target
+    ``r + gamma (1 - d) (Q'(s', a') - alpha log pi(a'|s'))``. Constant."""
+    chex.assert_rank([reward, next_obs, terminated], [1, 2, 1])
+    rollout = imagine_batch(next_obs, n_step - 1, key, policy_sample=policy_sample, model_step=model_step)
+    soft_q = bootstrap_q(rollout["states"], rollout["actions"]) - alpha * rollout["log_probs"]  # [n, B]
+    if n_step > 1:
+        later = soft_i_step_returns(rollout, soft_q[1:], alpha, discount)
+        soft_q = jnp.concatenate([soft_q[:1], later])
+    not_done = 1.0 - terminated.astype(reward.dtype)
+    return sg(reward + discount * not_done * lambda_weighted(soft_q, lam))
+
+
+def ensemble_regression_loss(
+    params: Params,
+    predict: Callable,
+    targets: jax.Array,
+    weights: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """``sum_i mean_b w_b 1/2 (y_b - f_i(x_b))^2`` over ``N`` members, ``predict(params) [N, B]``
+    (V or Q). Returns ``(loss, td_error [B])`` against the members' mean."""
+    chex.assert_rank(targets, 1)
+    errors = sg(targets)[None] - predict(params)
+    loss = jnp.sum(jax.vmap(lambda e: weighted_mean(0.5 * jnp.square(e), weights))(errors))
+    return loss, jnp.mean(errors, axis=0)

@@ -90,6 +90,7 @@ ACTIVATIONS: dict[str, Activation] = {
     "elu": elu,
     "relu": nn.relu,
     "tanh": jnp.tanh,
+    "silu": nn.silu,
 }
 
 BOUNDINGS = ("invert", "tanh", "none")
@@ -106,6 +107,7 @@ class MLP(nn.Module):
     out_dim: int
     activation: str = "elu"
     bias_init: str = "zeros"
+    layer_norm: bool = False  # LayerNorm between each hidden layer's product and its activation
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -113,7 +115,8 @@ class MLP(nn.Module):
         dense = partial(nn.Dense, kernel_init=_kernel_init, bias_init=BIAS_INITS[self.bias_init],
                         dot_general=dense_dot_general)
         for width in self.hidden:
-            x = act(dense(width)(x))
+            x = dense(width)(x)
+            x = act(nn.LayerNorm()(x) if self.layer_norm else x)
         return dense(self.out_dim)(x)
 
 
@@ -122,6 +125,7 @@ class StateActionMLP(nn.Module):
 
     ``embedding=True``: ``act(W_s s) ‖ act(W_a a)`` (each ``embed_dim`` wide) then ``hidden`` then linear.
     ``embedding=False``: ``s ‖ a`` then ``(embed_dim, *hidden)`` then linear — the same depth.
+    ``layer_norm`` puts a LayerNorm before every hidden activation.
     """
 
     out_dim: int
@@ -130,12 +134,16 @@ class StateActionMLP(nn.Module):
     embedding: bool = True
     activation: str = "elu"
     bias_init: str = "zeros"
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
-        act = ACTIVATIONS[self.activation]
         dense = partial(nn.Dense, kernel_init=_kernel_init, bias_init=BIAS_INITS[self.bias_init],
                         dot_general=dense_dot_general)
+
+        def act(x):
+            return ACTIVATIONS[self.activation](nn.LayerNorm()(x) if self.layer_norm else x)
+
         if self.embedding:
             hs = act(dense(self.embed_dim, name="state_embed")(state))
             ha = act(dense(self.embed_dim, name="action_embed")(action))
@@ -231,13 +239,58 @@ class CriticEnsemble(nn.Module):
     embedding: bool = True
     activation: str = "elu"
     bias_init: str = "zeros"
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
         members = nn.vmap(ScalarStateActionNet, variable_axes={"params": 0}, split_rngs={"params": True},
                           in_axes=None, out_axes=0, axis_size=self.num)
         return members(self.embed_dim, self.hidden, self.embedding, self.activation, self.bias_init,
-                       name="members")(state, action)
+                       self.layer_norm, name="members")(state, action)
+
+
+class ValueEnsemble(nn.Module):
+    """``s [..., S] -> [num, ...]``: ``num`` independent V networks evaluated in one vmapped call."""
+
+    num: int = 2
+    hidden: Sequence[int] = (256, 128)
+    activation: str = "elu"
+    bias_init: str = "zeros"
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, state: jax.Array) -> jax.Array:
+        members = nn.vmap(ValueNet, variable_axes={"params": 0}, split_rngs={"params": True},
+                          in_axes=None, out_axes=0, axis_size=self.num)
+        return members(self.hidden, self.activation, self.bias_init, self.layer_norm, name="members")(state)
+
+
+class DynamicsNet(nn.Module):
+    """One member of a model ensemble: ``(s_n [..., S], a_n [..., A]) -> (mean [..., D],
+    log_var [..., D], continuation logit [...])`` for normalised inputs and ``D = S + 1``
+    normalised targets (the state change and the reward). ``gaussian=False`` returns
+    ``log_var = 0`` (a deterministic model); ``log_var`` is softly bounded into ``log_var_bounds``."""
+
+    obs_dim: int
+    hidden: Sequence[int] = (200, 200, 200)
+    activation: str = "silu"
+    layer_norm: bool = True
+    gaussian: bool = True
+    log_var_bounds: tuple[float, float] = (-10.0, 0.5)
+
+    @nn.compact
+    def __call__(self, state: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        d = self.obs_dim + 1
+        width = 2 * d + 1 if self.gaussian else d + 1
+        out = MLP(self.hidden, width, self.activation, "zeros", self.layer_norm, name="mlp")(
+            jnp.concatenate([state, action], axis=-1))
+        mean, logit = out[..., :d], out[..., -1]
+        if not self.gaussian:
+            return mean, jnp.zeros_like(mean), logit
+        lo, hi = self.log_var_bounds
+        raw = out[..., d:2 * d]
+        log_var = hi - nn.softplus(hi - raw)
+        return mean, lo + nn.softplus(log_var - lo), logit
 
 
 class TransitionModel(nn.Module):
@@ -271,12 +324,13 @@ class ScalarStateActionNet(nn.Module):
     embedding: bool = True
     activation: str = "elu"
     bias_init: str = "zeros"
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
         return StateActionMLP(
-            1, self.embed_dim, self.hidden, self.embedding, self.activation, self.bias_init, name="net"
-        )(state, action)[..., 0]
+            1, self.embed_dim, self.hidden, self.embedding, self.activation, self.bias_init, self.layer_norm,
+            name="net")(state, action)[..., 0]
 
 
 class ValueNet(nn.Module):
@@ -285,10 +339,11 @@ class ValueNet(nn.Module):
     hidden: Sequence[int] = (256, 128)
     activation: str = "elu"
     bias_init: str = "zeros"
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, state: jax.Array) -> jax.Array:
-        return MLP(self.hidden, 1, self.activation, self.bias_init, name="mlp")(state)[..., 0]
+        return MLP(self.hidden, 1, self.activation, self.bias_init, self.layer_norm, name="mlp")(state)[..., 0]
 
 
 class NetworkSizes(NamedTuple):

@@ -65,6 +65,27 @@ def test_flops_hand_count_and_hlo_trip_counts():
     assert flops.xla_cost_flops(compiled) < hs["dot_flops"]
 
 
+def test_hlo_matmuls_recover_the_analytic_products_and_time_mbac(tmp_path, capsys):
+    """The products read off a compiled DDPG update's HLO (what the mbac roofline uses) carry the
+    analytic count's FLOPs; a tiny mbac run's fraction is its products' same-shapes time over the
+    update's time."""
+    import roofline
+
+    config = Config.preset("pendulum", algo="ddpg", replay="uniform", **TINY)  # no sum-tree products
+    _, compiled, *_ = roofline.build_update(config, S, A)
+    records = flops.hlo_matmuls(compiled.as_text(), per=config.updates_per_step)
+    assert sum(r.flops for r in records) == pytest.approx(flops.matmul_flops(config, S, A), rel=0.05)
+    out = tmp_path / "roofline.json"
+    tiny = dict(TINY, model_hidden=(8,), ensemble_size=2, horizon=2)
+    sets = [a for k, v in tiny.items() for a in ("--set", f"{k}={json.dumps(v)}")]
+    assert roofline.main(["--variants", "mbac", "--calls", "2", "--skip-replay", "--json", str(out), *sets]) == 0
+    assert "roofline fraction" in capsys.readouterr().out
+    r = json.loads(out.read_text())["results"][0]
+    assert r["roofline"]["roofline_fraction"] == pytest.approx(
+        r["matmul_rates"]["median_s"] / r["timing"]["per_update_s"])
+    assert r["matmul_rates"]["flops"] == pytest.approx(r["hlo_dot_flops_per_update"])
+
+
 @pytest.mark.slow
 def test_roofline_tiny_run_sums_the_update_products_and_recomputes_its_fraction(tmp_path, capsys):
     """2 vmapped DDPG seeds at width 8: the same-shapes set holds exactly the analytic products,

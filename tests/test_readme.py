@@ -23,7 +23,8 @@ from dmlac_jax.config import PRESETS
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 README = os.path.join(ROOT, "README.md")
 SHORT = dict(policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,), batch_size=16,
-             updates_per_step=1, learning_starts=20, replay_capacity=1_000, total_steps=60, chunk_size=20)
+             updates_per_step=1, learning_starts=20, replay_capacity=1_000, total_steps=60, chunk_size=20,
+             model_hidden=(16,), ensemble_size=2, horizon=2, eval_every=30, eval_episodes=1)
 # Commands of the bash blocks that set up a machine, or are this test suite itself.
 NOT_RUN_HERE = ("python3 -m venv ", ". .venv/bin/activate", "pip install ", "python -m pytest tests")
 

@@ -37,6 +37,11 @@ SCRIPT = textwrap.dedent("""
     np.testing.assert_allclose(sharded.rewards, single.rewards, rtol=1e-5, atol=1e-5)
     for a, b in zip(jax.tree.leaves(sharded.agent), jax.tree.leaves(single.agent)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    # Uniform replay (zero-size priority leaves) and the model-based agent, over several chunks.
+    m = c.replace(algo="mbac", replay="uniform", model_hidden=(16,), ensemble_size=2, horizon=2, n_step=2)
+    m_sharded, m_single = train(m), train(m.replace(num_devices=1))
+    assert m_sharded.devices == 4
+    np.testing.assert_allclose(m_sharded.rewards, m_single.rewards, rtol=1e-4, atol=1e-4)
     print("SHARDING-OK")
 """)
 

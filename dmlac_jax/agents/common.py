@@ -36,6 +36,13 @@ def init_net(module: nn.Module, key: chex.PRNGKey, optimizer: optax.GradientTran
                     opt_state=optimizer.init(params))
 
 
+def adam(learning_rate: float, grad_clip: float | None = None) -> optax.GradientTransformation:
+    """Adam, after clipping the gradient to the global norm ``grad_clip`` when it is given."""
+    if grad_clip is None:
+        return optax.adam(learning_rate)
+    return optax.chain(optax.clip_by_global_norm(grad_clip), optax.adam(learning_rate))
+
+
 def gradient_step(net: NetState, grads: Any, optimizer: optax.GradientTransformation) -> NetState:
     updates, opt_state = optimizer.update(grads, net.opt_state, net.params)
     return net.replace(params=optax.apply_updates(net.params, updates), opt_state=opt_state)
@@ -99,13 +106,25 @@ class AgentBase:
 
     @property
     def prioritized(self) -> bool:
-        return self.config.replay == "prioritized"
+        return self.config.effective_replay == "prioritized"
 
     @property
     def replay_buffer(self) -> ReplayBuffer:
         c = self.config
         return ReplayBuffer(c.replay_capacity, self.num_streams if self.prioritized else 0,
                             c.per_alpha, c.per_eps)
+
+    @property
+    def action_bounds(self) -> tuple[jax.Array, jax.Array]:
+        """``(low [A], high [A])`` as float32 arrays."""
+        return jnp.asarray(self.action_low, jnp.float32), jnp.asarray(self.action_high, jnp.float32)
+
+    @property
+    def target_entropy(self) -> float:
+        """``H_target`` of a stochastic policy's temperature: ``config.target_entropy``, by default
+        ``-(action dimensions)``."""
+        t = self.config.target_entropy
+        return -float(len(self.action_low)) if t is None else float(t)
 
     def _example_inputs(self) -> tuple[jax.Array, jax.Array]:
         return jnp.zeros((self.obs_dim,), jnp.float32), jnp.zeros((len(self.action_low),), jnp.float32)
@@ -118,6 +137,11 @@ class AgentBase:
         """The action the agent would take while training, before exploration and clipping:
         the greedy ``mu(s)`` (``key`` unused; a stochastic policy samples)."""
         return self.act(state, obs)
+
+    def observe(self, state: Any, transition: Any) -> Any:
+        """The agent state after seeing a new transition (before it is stored); by default
+        unchanged (the model-based agent updates its normalisation statistics here)."""
+        return state
 
     def update(self, state: Any, replay_state: ReplayState,
                key: chex.PRNGKey) -> tuple[Any, ReplayState, dict[str, jax.Array]]:

@@ -12,7 +12,7 @@ import optax
 from flax import struct
 
 from dmlac_jax import losses
-from dmlac_jax.agents.common import AgentBase, NetState, gradient_step, init_net, soft_update
+from dmlac_jax.agents.common import AgentBase, NetState, adam, gradient_step, init_net, soft_update
 from dmlac_jax.replay import ReplayState, Transition
 
 CRITIC_STREAM = 0
@@ -38,7 +38,7 @@ class DDPG(AgentBase):
 
     @property
     def optimizers(self) -> dict[str, optax.GradientTransformation]:
-        return {"policy": optax.adam(self.config.policy_lr), "q": optax.adam(self.config.critic_lr)}
+        return {"policy": adam(self.config.policy_lr, self.config.grad_clip), "q": adam(self.config.critic_lr, self.config.grad_clip)}
 
     def init(self, key: chex.PRNGKey) -> DDPGState:
         nets, opts = self.networks, self.optimizers

@@ -12,7 +12,7 @@ import optax
 from flax import struct
 
 from dmlac_jax import losses
-from dmlac_jax.agents.common import AgentBase, NetState, gradient_step, init_net, soft_update
+from dmlac_jax.agents.common import AgentBase, NetState, adam, gradient_step, init_net, soft_update
 from dmlac_jax.replay import ReplayState, Transition
 
 MODEL_STREAM, REWARD_STREAM, VALUE_STREAM = 0, 1, 2
@@ -45,8 +45,8 @@ class DMLAC(AgentBase):
     @property
     def optimizers(self) -> dict[str, optax.GradientTransformation]:
         c = self.config
-        return {"policy": optax.adam(c.policy_lr), "value": optax.adam(c.critic_lr),
-                "transition": optax.adam(c.model_lr), "reward": optax.adam(c.model_lr)}
+        return {"policy": adam(c.policy_lr, c.grad_clip), "value": adam(c.critic_lr, c.grad_clip),
+                "transition": adam(c.model_lr, c.grad_clip), "reward": adam(c.model_lr, c.grad_clip)}
 
     def init(self, key: chex.PRNGKey) -> DMLACState:
         nets, opts = self.networks, self.optimizers

@@ -16,7 +16,7 @@ import optax
 from flax import struct
 
 from dmlac_jax import distributions, losses
-from dmlac_jax.agents.common import AgentBase, NetState, gradient_step, init_net, soft_update
+from dmlac_jax.agents.common import AgentBase, NetState, adam, gradient_step, init_net, soft_update
 from dmlac_jax.networks import CriticEnsemble, GaussianPolicy
 from dmlac_jax.replay import ReplayState, Transition
 
@@ -51,28 +51,19 @@ class SAC(AgentBase):
             "policy": GaussianPolicy(tuple(c.policy_hidden), len(self.action_low), tuple(c.log_std_bounds),
                                      c.policy_activation or c.activation, c.bias_init),
             "q": CriticEnsemble(c.num_critics, c.embed_dim, tuple(c.sa_hidden), c.embedding, c.activation,
-                                c.bias_init),
+                                c.bias_init, c.layer_norm),
         }
 
     @property
     def optimizers(self) -> dict[str, optax.GradientTransformation]:
         c = self.config
-        return {"policy": optax.adam(c.policy_lr), "q": optax.adam(c.critic_lr),
-                "temperature": optax.adam(c.alpha_lr)}
-
-    @property
-    def target_entropy(self) -> float:
-        """``H_target``: ``config.target_entropy``, by default ``-(action dimensions)``."""
-        t = self.config.target_entropy
-        return -float(len(self.action_low)) if t is None else float(t)
-
-    def _bounds(self) -> tuple[jax.Array, jax.Array]:
-        return jnp.asarray(self.action_low, jnp.float32), jnp.asarray(self.action_high, jnp.float32)
+        return {"policy": adam(c.policy_lr, c.grad_clip), "q": adam(c.critic_lr, c.grad_clip),
+                "temperature": adam(c.alpha_lr)}
 
     def policy_sample(self, params, obs: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
         """``(action [..., A], log pi(action|obs) [...])``, reparameterised."""
         mean, log_std = self.networks["policy"].apply(params, obs)
-        return distributions.sample(key, mean, log_std, *self._bounds())
+        return distributions.sample(key, mean, log_std, *self.action_bounds)
 
     def init(self, key: chex.PRNGKey) -> SACState:
         nets, opts = self.networks, self.optimizers
@@ -88,7 +79,7 @@ class SAC(AgentBase):
     def act(self, state: SACState, obs: jax.Array) -> jax.Array:
         """The deterministic (evaluation) action ``squash(mean(s))``."""
         mean, _ = self.networks["policy"].apply(state.policy.params, obs)
-        return distributions.mode(mean, *self._bounds())
+        return distributions.mode(mean, *self.action_bounds)
 
     def behaviour_action(self, state: SACState, obs: jax.Array, key: jax.Array) -> jax.Array:
         """A sample of the policy: SAC explores by its own stochasticity."""

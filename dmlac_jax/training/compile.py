@@ -4,6 +4,7 @@ configuration reuses it)."""
 
 from __future__ import annotations
 
+import contextlib
 from functools import partial
 from typing import Any
 
@@ -32,6 +33,14 @@ def compiler_options(config: Config) -> dict[str, Any] | None:
     return {"xla_cpu_prefer_vector_width": config.cpu_vector_width}
 
 
+def matmul_precision(config: Config) -> contextlib.AbstractContextManager:
+    """The scope to trace the training programs in: ``jax.default_matmul_precision`` of
+    ``Config.matmul_precision`` (``"default"``: JAX's own)."""
+    if config.matmul_precision == "default":
+        return contextlib.nullcontext()
+    return jax.default_matmul_precision(config.matmul_precision)
+
+
 def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
                           states: LoopState, sharding: NamedSharding | None = None):
     """The compiled :func:`~dmlac_jax.training.step.run_chunk` for these static pieces, state
@@ -46,5 +55,7 @@ def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chun
             _COMPILED.pop(next(iter(_COMPILED)))
         run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,))
         t0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=replicated(sharding))
-        _COMPILED[key] = run.lower(signature, t0).compile(compiler_options=compiler_options(parts.config))
+        with matmul_precision(parts.config):
+            lowered = run.lower(signature, t0)
+        _COMPILED[key] = lowered.compile(compiler_options=compiler_options(parts.config))
     return _COMPILED[key]

@@ -14,7 +14,7 @@ import numpy as np
 from dmlac_jax import checkpoint as ckpt
 from dmlac_jax.config import Config
 from dmlac_jax.replay import Transition
-from dmlac_jax.training.compile import compiler_options
+from dmlac_jax.training.compile import compiler_options, matmul_precision
 from dmlac_jax.training.recorder import Recorder, nonfinite_env_message
 from dmlac_jax.training.setup import (
     build_gym_env, check_eval_env, init_learner, learner_keys, make_components, validate_env_spec)
@@ -70,11 +70,13 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
 
     t_compile = time.perf_counter()
     options = compiler_options(config)
-    act_c = act.lower(learners, obs, jnp.int32(0)).compile(compiler_options=options)
     example = Transition(obs, np.zeros((config.num_seeds, spec.action_dim), np.float32),
                          np.zeros(config.num_seeds, np.float32), obs, np.zeros(config.num_seeds, bool))
-    learn_c = learn.lower(learners, example, np.zeros(config.num_seeds, bool),
-                          jnp.int32(0)).compile(compiler_options=options)
+    with matmul_precision(config):
+        act_lowered = act.lower(learners, obs, jnp.int32(0))
+        learn_lowered = learn.lower(learners, example, np.zeros(config.num_seeds, bool), jnp.int32(0))
+    act_c = act_lowered.compile(compiler_options=options)
+    learn_c = learn_lowered.compile(compiler_options=options)
     compile_seconds = init_seconds + time.perf_counter() - t_compile
 
     run_seconds, chunk_start = 0.0, t_done

@@ -94,7 +94,8 @@ def learner_keys(config: Config) -> jax.Array:
 # Fields that fix the networks' shapes: an ``init=`` result must agree with the config on them
 # (bias_init only matters at initialisation).
 ARCH_FIELDS = ("policy_hidden", "value_hidden", "embed_dim", "sa_hidden", "embedding", "activation",
-               "policy_activation", "bounding", "predict_delta", "num_critics")
+               "policy_activation", "bounding", "predict_delta", "num_critics", "layer_norm", "ensemble_size",
+               "model_kind", "model_hidden", "policy_kind", "value_kind")
 
 
 def validate_env_spec(config: Config, obs_dim: int, low: np.ndarray, high: np.ndarray,

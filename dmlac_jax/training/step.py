@@ -76,8 +76,9 @@ def learn_step(parts: Components, learner: Learner, transition: Transition, done
     """
     agent = parts.agent
     key, k_store, k_update = jax.random.split(learner.key, 3)
-    replay = store_transition(parts, learner.agent, learner.replay, transition, k_store)
-    metric_shapes = jax.eval_shape(agent.update, learner.agent, replay, k_update)[2]
+    agent_state = agent.observe(learner.agent, transition)
+    replay = store_transition(parts, agent_state, learner.replay, transition, k_store)
+    metric_shapes = jax.eval_shape(agent.update, agent_state, replay, k_update)[2]
 
     def run_updates(operands):
         agent_state, replay_state, metrics = agent.update(*operands)
@@ -88,8 +89,7 @@ def learn_step(parts: Components, learner: Learner, transition: Transition, done
         return agent_state, replay_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
 
     updated = t >= parts.config.learning_starts
-    agent_state, replay, metrics = jax.lax.cond(updated, run_updates, skip,
-                                                (learner.agent, replay, k_update))
+    agent_state, replay, metrics = jax.lax.cond(updated, run_updates, skip, (agent_state, replay, k_update))
     explore = parts.exploration.reset(learner.explore, done)
     return learner.replace(agent=agent_state, replay=replay, explore=explore, key=key), updated, metrics
 

@@ -1,0 +1,212 @@
+#!/usr/bin/env python
+"""Statistics, figures and docs/STANDARD.md from the standard-protocol runs (``run.py``).
+
+Usage::
+
+    python benchmarks/standard/report.py [--out-root docs/standard] [--doc docs/STANDARD.md] [--reps 2000]
+
+For every task and algorithm the per-seed evaluation curves of all ``evals.json`` files are
+stacked (``[seeds, checkpoints]``). With rliable (Agarwal et al. 2021, the library itself):
+the IQM at every checkpoint with its stratified-bootstrap 95% CI (``rly.get_interval_estimates``),
+the probability that ``mbac`` improves on each other algorithm at every checkpoint
+(``metrics.probability_of_improvement``), and the performance profiles of the final evaluation
+(``rly.create_performance_profile``). Only seeds that every algorithm of a task ran are compared.
+Writes ``<task>/summary.json``, ``<task>.png`` (IQM curves with CI bands) and
+``<task>-profile.png`` under the out root, and the tables of the doc page.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+
+import numpy as np
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+_ROOT = os.path.dirname(os.path.dirname(_HERE))
+DEFAULT_OUT = os.path.join(_ROOT, "docs", "standard")
+NEW_AGENT = "mbac"
+
+
+def load_task(task_dir: str) -> dict[str, dict]:
+    """``{algo: {"seeds": [n], "step": [k], "returns": [n, k], "wall_seconds", "updates_per_second",
+    "commands"}}`` from every group's ``evals.json`` under ``task_dir``."""
+    out: dict[str, dict] = {}
+    for path in sorted(glob.glob(os.path.join(task_dir, "*", "seeds-*", "evals.json"))):
+        with open(path) as f:
+            g = json.load(f)
+        a = out.setdefault(g["algo"], {"seeds": [], "step": None, "returns": [], "wall_seconds": 0.0,
+                                       "updates_per_second": [], "commands": []})
+        if a["step"] is not None and a["step"] != g["step"]:
+            raise SystemExit(f"{path}: evaluation steps differ from the other groups of {g['algo']}")
+        a["step"] = g["step"]
+        a["seeds"] += g["seeds"]
+        a["returns"] += g["returns"]
+        a["wall_seconds"] += g["wall_seconds"]
+        a["updates_per_second"].append(g["updates_per_second"])
+        if g["command"] not in a["commands"]:
+            a["commands"].append(g["command"])
+    for a in out.values():
+        order = np.argsort(a["seeds"])
+        a["seeds"] = [a["seeds"][i] for i in order]
+        a["returns"] = np.asarray(a["returns"], np.float64)[order]
+    return out
+
+
+def common_seeds(runs: dict[str, dict]) -> dict[str, dict]:
+    """Every algorithm restricted to the training seeds all of them ran."""
+    shared = set.intersection(*(set(a["seeds"]) for a in runs.values()))
+    out = {}
+    for algo, a in runs.items():
+        keep = [i for i, s in enumerate(a["seeds"]) if s in shared]
+        out[algo] = {**a, "seeds": [a["seeds"][i] for i in keep], "returns": a["returns"][keep]}
+    return out
+
+
+def statistics(runs: dict[str, dict], reps: int, seed: int = 0) -> dict:
+    """rliable's IQM (+ CI) per checkpoint, probability of improvement of the new agent, and the
+    final performance profiles."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
+    scores = {algo: a["returns"][:, None, :] for algo, a in runs.items()}  # [runs, tasks=1, checkpoints]
+
+    def iqm_per_checkpoint(x):
+        return np.array([metrics.aggregate_iqm(x[..., k]) for k in range(x.shape[-1])])
+
+    point, ci = rly.get_interval_estimates(scores, iqm_per_checkpoint, reps=reps)
+    out = {"iqm": {a: point[a].tolist() for a in runs}, "iqm_ci": {a: ci[a].T.tolist() for a in runs},
+           "min": {a: runs[a]["returns"].min(axis=0).tolist() for a in runs}}
+    if NEW_AGENT in runs:
+        out["probability_of_improvement"] = {}
+        for other in runs:
+            if other == NEW_AGENT:
+                continue
+            per_k = []
+            for k in range(len(runs[NEW_AGENT]["step"])):
+                pair = {"p": (runs[NEW_AGENT]["returns"][:, None, k], runs[other]["returns"][:, None, k])}
+                p, p_ci = rly.get_interval_estimates(pair, metrics.probability_of_improvement, reps=reps)
+                per_k.append([float(p["p"]), *map(float, np.ravel(p_ci["p"]))])
+            out["probability_of_improvement"][other] = per_k
+    final = {a: s[..., -1] for a, s in scores.items()}
+    lo = min(float(v.min()) for v in final.values())
+    hi = max(float(v.max()) for v in final.values())
+    taus = np.linspace(lo, hi, 101)
+    profiles, profile_cis = rly.create_performance_profile(final, taus, reps=reps)
+    out["profile"] = {"tau": taus.tolist(), **{a: np.asarray(profiles[a]).tolist() for a in runs}}
+    out["profile_ci"] = {a: np.asarray(profile_cis[a]).tolist() for a in runs}
+    return out
+
+
+def plot_task(task: str, runs: dict[str, dict], stats: dict, out_root: str) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for algo, a in runs.items():
+        steps = np.asarray(a["step"])
+        ci = np.asarray(stats["iqm_ci"][algo])
+        ax.plot(steps, stats["iqm"][algo], marker="o", label=f"{algo} ({len(a['seeds'])} seeds)")
+        ax.fill_between(steps, ci[:, 0], ci[:, 1], alpha=0.25)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return (IQM, 95% CI)")
+    ax.set_title(f"{task}: deterministic policy, real Gymnasium env")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    curve = os.path.join(out_root, f"{task}.png")
+    fig.tight_layout()
+    fig.savefig(curve, dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    taus = np.asarray(stats["profile"]["tau"])
+    for algo in runs:
+        ax.plot(taus, stats["profile"][algo], label=algo)
+        band = np.asarray(stats["profile_ci"][algo])
+        ax.fill_between(taus, band[0], band[1], alpha=0.2)
+    ax.set_xlabel(f"final return tau (step {runs[next(iter(runs))]['step'][-1]})")
+    ax.set_ylabel("fraction of runs with return > tau")
+    ax.set_title(f"{task}: performance profile at the final budget")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    profile = os.path.join(out_root, f"{task}-profile.png")
+    fig.tight_layout()
+    fig.savefig(profile, dpi=110)
+    plt.close(fig)
+    return [curve, profile]
+
+
+def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, out_root: str) -> str:
+    steps = runs[next(iter(runs))]["step"]
+    lines = [f"## {task}", ""]
+    rel = os.path.relpath(out_root, doc_dir)
+    lines += [f"![{task}]({rel}/{task}.png) ![{task} profile]({rel}/{task}-profile.png)", ""]
+    head = "| algorithm | seeds | " + " | ".join(f"{s:,}" for s in steps) + " |"
+    lines += ["IQM of the per-seed mean evaluation return (10 episodes), [95% stratified-bootstrap CI], "
+              "and the worst seed:", "", head, "|" + "---|" * (len(steps) + 2)]
+    for algo, a in runs.items():
+        cells = [f"{m:.0f} [{lo:.0f}, {hi:.0f}]<br>min {w:.0f}" for m, (lo, hi), w in
+                 zip(stats["iqm"][algo], stats["iqm_ci"][algo], stats["min"][algo])]
+        lines.append(f"| {algo} | {len(a['seeds'])} | " + " | ".join(cells) + " |")
+    if "probability_of_improvement" in stats:
+        lines += ["", f"Probability of improvement of {NEW_AGENT} over each algorithm, per evaluation [95% CI]:",
+                  "", "| over | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 1)]
+        for other, per_k in stats["probability_of_improvement"].items():
+            lines.append(f"| {other} | " + " | ".join(f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in per_k) + " |")
+    lines += ["", "| algorithm | wall time (all its seeds) | updates/s per seed group | training seeds |",
+              "|---|---|---|---|"]
+    for algo, a in runs.items():
+        ups = ", ".join(f"{u:.0f}" for u in a["updates_per_second"] if u)
+        lines.append(f"| {algo} | {a['wall_seconds'] / 60:.1f} min | {ups} | {a['seeds'][0]}-{a['seeds'][-1]} |")
+    lines += ["", "Produced by:", "", "```"]
+    for algo, a in runs.items():
+        lines += a["commands"]
+    lines += ["python benchmarks/standard/report.py", "```", ""]
+    # de-duplicate commands shared by several algorithms, keeping order
+    seen, unique = set(), []
+    for line in lines:
+        if line.startswith("python benchmarks/standard/run.py") and line in seen:
+            continue
+        seen.add(line)
+        unique.append(line)
+    return "\n".join(unique)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out-root", default=DEFAULT_OUT)
+    p.add_argument("--doc", default=os.path.join(_ROOT, "docs", "STANDARD.md"))
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    args = p.parse_args(argv)
+    sections = []
+    for task_dir in sorted(glob.glob(os.path.join(args.out_root, "*", ""))):
+        task = os.path.basename(os.path.dirname(task_dir))
+        runs = load_task(task_dir)
+        if not runs:
+            continue
+        runs = common_seeds(runs)
+        stats = statistics(runs, args.reps)
+        with open(os.path.join(task_dir, "summary.json"), "w") as f:
+            json.dump({"seeds": {a: r["seeds"] for a, r in runs.items()},
+                       "step": runs[next(iter(runs))]["step"], **stats}, f, indent=1)
+        plot_task(task, runs, stats, args.out_root)
+        sections.append(task_section(task, runs, stats, os.path.dirname(args.doc), args.out_root))
+        print(f"{task}: " + ", ".join(f"{a} IQM@final {stats['iqm'][a][-1]:.1f}" for a in runs), flush=True)
+    with open(args.doc) as f:
+        doc = f.read()
+    marker = "<!-- tables: benchmarks/standard/report.py -->"
+    if marker not in doc:
+        raise SystemExit(f"{args.doc} lacks the line {marker!r} under which the tables go")
+    with open(args.doc, "w") as f:
+        f.write(doc.split(marker)[0] + marker + "\n\n" + "\n".join(sections))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,139 @@
+#!/usr/bin/env python
+"""Run the standard-protocol benchmark: a preset's task for each algorithm over many seeds, with
+the deterministic policy evaluated in the real Gymnasium environment every ``eval_every`` steps.
+
+Usage::
+
+    python benchmarks/standard/run.py TASK [--algos mbac,sac,ddpg] [--seeds 10] [--seed 0]
+                                      [--group 5] [--steps N] [--eval-every N] [--eval-episodes 10]
+                                      [--set field=value ...] [--out-root DIR] [--force]
+
+``TASK`` is a standard preset: ``pendulum-v1``, ``mountaincar-v0``, ``reacher-v5`` or
+``halfcheetah-v5``. Every algorithm runs on the same training seeds ``seed .. seed + seeds - 1``,
+``--group`` seeds vmapped per ``train`` call, and is evaluated on the same evaluation seeds
+(``dmlac_jax.evaluation``: 10,000 + the seed's index in its group, disjoint from training seeds).
+Each group is checkpointed after every chunk; rerunning the command resumes an interrupted group
+and skips a finished one (``--force`` starts the selected ones afresh). Output under
+``--out-root`` (default ``docs/standard``)::
+
+    <task>/<algo>/seeds-<first>-<last>/
+        evals.json      steps, per-seed returns at every evaluation, training seeds, wall time,
+                        updates/s, the config and the command
+        checkpoint/     (out of git)
+
+``python benchmarks/standard/report.py`` turns every ``evals.json`` into IQM curves with
+stratified-bootstrap CIs (rliable), probabilities of improvement and a table in docs/STANDARD.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+import sys
+import time
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+_ROOT = os.path.dirname(os.path.dirname(_HERE))
+sys.path.insert(0, os.path.dirname(_HERE))
+
+TASKS = ("pendulum-v1", "mountaincar-v0", "reacher-v5", "halfcheetah-v5")
+DEFAULT_OUT = os.path.join(_ROOT, "docs", "standard")
+
+
+def group_dir(out_root: str, task: str, algo: str, first: int, last: int) -> str:
+    return os.path.join(out_root, task, algo, f"seeds-{first}-{last}")
+
+
+def build_config(task: str, algo: str, first: int, count: int, args):
+    from _common import parse_set
+    from dmlac_jax import Config
+
+    overrides = dict(algo=algo, seed=first, num_seeds=count, progress=not args.no_progress)
+    if args.steps:
+        overrides["total_steps"] = args.steps
+    if args.eval_every:
+        overrides["eval_every"] = args.eval_every
+    if args.eval_episodes:
+        overrides["eval_episodes"] = args.eval_episodes
+    overrides.update(parse_set(args.set or []))
+    return Config.preset(task, **overrides)
+
+
+def run_group(run_dir: str, config, command: str) -> dict:
+    """Train one group of seeds (resuming its checkpoint) and write ``evals.json``."""
+    from dmlac_jax import train
+
+    os.makedirs(run_dir, exist_ok=True)
+    t0 = time.perf_counter()
+    result = train(config, checkpoint_dir=os.path.join(run_dir, "checkpoint"))
+    wall = time.perf_counter() - t0
+    payload = {
+        "task": os.path.basename(os.path.dirname(os.path.dirname(run_dir))),
+        "algo": config.algo,
+        "seeds": list(range(config.seed, config.seed + config.num_seeds)),
+        "step": [int(s) for s in result.evaluations["step"]],
+        "returns": [[float(x) for x in row] for row in result.evaluations["returns"]],
+        "wall_seconds": wall,
+        "run_seconds": result.run_seconds,
+        "compile_seconds": result.compile_seconds,
+        "updates": result.updates,
+        "updates_per_second": result.updates / result.run_seconds if result.run_seconds else None,
+        "config": config.to_dict(),
+        "command": command,
+    }
+    with open(os.path.join(run_dir, "evals.json"), "w") as f:
+        json.dump(payload, f, indent=1)
+    return payload
+
+
+def make_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("task", choices=TASKS)
+    p.add_argument("--algos", default="mbac,sac", help="comma-separated algorithms (mbac, sac, ddpg, dmlac)")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0, help="first training seed")
+    p.add_argument("--group", type=int, default=5, help="seeds vmapped in one train call")
+    p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
+    p.add_argument("--eval-every", type=int)
+    p.add_argument("--eval-episodes", type=int)
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="Config override (repeatable)")
+    p.add_argument("--out-root", default=DEFAULT_OUT)
+    p.add_argument("--force", action="store_true", help="rerun finished groups from scratch")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)
+    from dmlac_jax.config import PRESETS
+    from dmlac_jax.devices import configure_cpu_devices
+    from dmlac_jax.envs import is_gymnasium_id
+
+    # Seeds sharded over CPU devices as the CLI does (one device for a Gymnasium host loop).
+    configure_cpu_devices("auto", args.group, host_loop=is_gymnasium_id(PRESETS[args.task]["env"]))
+    command = "python benchmarks/standard/run.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    for algo in args.algos.split(","):
+        for first in range(args.seed, args.seed + args.seeds, args.group):
+            count = min(args.group, args.seed + args.seeds - first)
+            run_dir = group_dir(args.out_root, args.task, algo, first, first + count - 1)
+            config = build_config(args.task, algo, first, count, args)
+            done = os.path.join(run_dir, "evals.json")
+            if os.path.exists(done) and not args.force:
+                with open(done) as f:
+                    if json.load(f)["config"] == config.to_dict():
+                        print(f"{run_dir}: finished, skipped", flush=True)
+                        continue
+                raise SystemExit(f"{run_dir} holds a run of another config; use --force or another --out-root")
+            if args.force and os.path.isdir(run_dir):
+                shutil.rmtree(run_dir)
+            payload = run_group(run_dir, config, command)
+            finals = ", ".join(f"{r[-1]:.0f}" for r in payload["returns"])
+            print(f"{run_dir}: {payload['wall_seconds']:.0f} s, final returns {finals}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,238 @@
+"""The model-based actor-critic (``algo="mbac"``): DMLAC generalised where the thesis' conclusion
+points — stochastic models and policies — with the ingredients of its descendants (SAC-SVG(H),
+MAAC, DHMBPO): an ensemble of Gaussian models over normalised inputs and deltas with a learned
+continuation, a tanh-Gaussian (or deterministic) policy trained by the H-step pathwise objective
+through the model, and an ensemble of V or Q with LayerNorm whose targets are lambda-returns
+imagined in the model. With ``ensemble_size=1``, a deterministic model and policy, ``horizon=1``
+and ``value_kind="v"`` its actor objective is eq. 4.8 (``tests/test_mbac.py``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import partial
+
+import chex
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from dmlac_jax import distributions, losses
+from dmlac_jax.agents.common import AgentBase, NetState, adam, gradient_step, init_net, soft_update
+from dmlac_jax.models import ModelEnsemble, ModelState, Normalizer
+from dmlac_jax.networks import CriticEnsemble, GaussianPolicy, Policy, ValueEnsemble
+from dmlac_jax.replay import ReplayState, Transition
+
+
+@struct.dataclass
+class MBACState:
+    """Policy (no target), the critic ensemble (with targets), ``log(alpha)``, the model ensemble
+    (with its normalisation statistics) and the count of updates so far (for resets)."""
+
+    policy: NetState
+    critic: NetState
+    temperature: NetState  # params: {"log_alpha": []}
+    model: ModelState
+    updates: jax.Array  # [] i32
+
+
+@dataclasses.dataclass(frozen=True)
+class MBAC(AgentBase):
+    """One update, on uniform minibatches:
+
+    1. every model member on its own minibatch (``[K, B]`` draws): the Gaussian NLL (or squared
+       error) of the normalised change and reward, plus the continuation's cross-entropy;
+    2. the critics towards targets imagined with the updated model (``n_step``, ``lam``): for Q,
+       ``r + gamma (1 - d) G^lam(s')``; for V, ``R~^lam(s)`` (eqs. 4.9-4.10 with soft rewards and
+       continuation), each bootstrapped by the min (or mean) of a random pair of target critics;
+    3. the policy by descent of the negated H-step pathwise objective
+       (:func:`~dmlac_jax.losses.pathwise_actor_loss`), bootstrapped by the mean of the critics;
+    4. the temperature towards the target entropy (Gaussian policy); the critics' targets (eq. 3.13);
+       every ``reset_every`` updates, fresh policy, critics and temperature (the model is kept).
+    """
+
+    num_streams = 1
+    td_stream = 0
+    stores_absorbing = False  # the continuation model masks imagined terminal states
+
+    @property
+    def model(self) -> ModelEnsemble:
+        c = self.config
+        return ModelEnsemble(self.obs_dim, self.action_low, self.action_high, c.ensemble_size,
+                             tuple(c.model_hidden), c.model_activation, c.layer_norm, c.model_kind == "gaussian",
+                             tuple(c.model_log_var_bounds), c.normalize, c.model_member,
+                             c.termination == "learned")
+
+    @property
+    def networks(self) -> dict[str, nn.Module]:
+        c = self.config
+        act = c.policy_activation or c.activation
+        if c.policy_kind == "gaussian":
+            policy = GaussianPolicy(tuple(c.policy_hidden), len(self.action_low), tuple(c.log_std_bounds), act,
+                                    c.bias_init)
+        else:
+            policy = Policy(tuple(c.policy_hidden), self.action_low, self.action_high, "tanh", act, c.bias_init)
+        if c.value_kind == "q":
+            critic = CriticEnsemble(c.num_critics, c.embed_dim, tuple(c.sa_hidden), c.embedding, c.activation,
+                                    c.bias_init, c.layer_norm)
+        else:
+            critic = ValueEnsemble(c.num_critics, tuple(c.value_hidden), c.activation, c.bias_init, c.layer_norm)
+        return {"policy": policy, "critic": critic}
+
+    @property
+    def optimizers(self) -> dict[str, optax.GradientTransformation]:
+        c = self.config
+        return {"policy": adam(c.policy_lr, c.grad_clip), "critic": adam(c.critic_lr, c.grad_clip),
+                "model": adam(c.model_lr, c.grad_clip), "temperature": adam(c.alpha_lr)}
+
+    @property
+    def stochastic(self) -> bool:
+        return self.config.policy_kind == "gaussian"
+
+    # ------------------------------------------------------------------ state
+
+    def _init_learners(self, key: chex.PRNGKey) -> tuple[NetState, NetState, NetState]:
+        nets, opts = self.networks, self.optimizers
+        s, a = self._example_inputs()
+        k_pi, k_critic = jax.random.split(key)
+        critic_inputs = (s, a) if self.config.value_kind == "q" else (s,)
+        log_alpha = {"log_alpha": jnp.asarray(math.log(self.config.init_temperature), jnp.float32)}
+        return (init_net(nets["policy"], k_pi, opts["policy"], s, target=False),
+                init_net(nets["critic"], k_critic, opts["critic"], *critic_inputs, target=True),
+                NetState(params=log_alpha, target_params=None, opt_state=opts["temperature"].init(log_alpha)))
+
+    def init(self, key: chex.PRNGKey) -> MBACState:
+        k_learners, k_model = jax.random.split(key)
+        policy, critic, temperature = self._init_learners(k_learners)
+        params = self.model.init_params(k_model)
+        model = ModelState(params=params, opt_state=self.optimizers["model"].init(params),
+                           normalizer=Normalizer.zeros(self.obs_dim))
+        return MBACState(policy=policy, critic=critic, temperature=temperature, model=model,
+                         updates=jnp.zeros((), jnp.int32))
+
+    def observe(self, state: MBACState, transition: Transition) -> MBACState:
+        """Add the new transition to the model's running statistics."""
+        normalizer = state.model.normalizer.update(transition.obs, transition.reward, transition.next_obs)
+        return state.replace(model=state.model.replace(normalizer=normalizer))
+
+    # ------------------------------------------------------------------ acting
+
+    def policy_sample(self, params, obs: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """``(action [..., A], log pi(action|obs) [...])``: a reparameterised sample of the
+        tanh-Gaussian policy, or the deterministic policy's action at log-probability 0."""
+        if not self.stochastic:
+            action = self.networks["policy"].apply(params, obs)
+            return action, jnp.zeros(action.shape[:-1], action.dtype)
+        mean, log_std = self.networks["policy"].apply(params, obs)
+        return distributions.sample(key, mean, log_std, *self.action_bounds)
+
+    def act(self, state: MBACState, obs: jax.Array) -> jax.Array:
+        """The deterministic (evaluation) action: ``squash(mean(s))``, or ``mu(s)``."""
+        if not self.stochastic:
+            return self.networks["policy"].apply(state.policy.params, obs)
+        mean, _ = self.networks["policy"].apply(state.policy.params, obs)
+        return distributions.mode(mean, *self.action_bounds)
+
+    def behaviour_action(self, state: MBACState, obs: jax.Array, key: jax.Array) -> jax.Array:
+        """A sample of a Gaussian policy; the deterministic policy's action (then exploration)."""
+        return self.policy_sample(state.policy.params, obs, jax.random.fold_in(key, 1))[0]
+
+    def transition_errors(self, state: MBACState, transition: Transition) -> jax.Array:
+        raise NotImplementedError("mbac uses uniform replay (Config.replay), so it has no priorities")
+
+    # ------------------------------------------------------------------ learning
+
+    def critic_values(self, params, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """``[N, ...]``: every critic member's ``Q(s, a)`` or ``V(s)``."""
+        apply = self.networks["critic"].apply
+        return apply(params, obs, action) if self.config.value_kind == "q" else apply(params, obs)
+
+    def pair_value(self, values: jax.Array, key: jax.Array) -> jax.Array:
+        """The min (or mean, ``critic_target``) over a random pair of the members ``[N, ...]``."""
+        n = values.shape[0]
+        if n == 1:
+            return values[0]
+        pair = values[jax.random.permutation(key, n)[:2]]
+        return jnp.min(pair, axis=0) if self.config.critic_target == "min" else jnp.mean(pair, axis=0)
+
+    def model_step(self, model: ModelState):
+        """``(obs, action, key) -> (next_obs, reward, continuation)`` through the (fixed) ensemble."""
+        params = jax.lax.stop_gradient(model.params)
+        return partial(self.model.step, params, model.normalizer)
+
+    def _model_update(self, model: ModelState, replay_state: ReplayState, key: jax.Array):
+        c, ensemble = self.config, self.model
+        indices = jax.random.randint(key, (c.ensemble_size, c.batch_size), 0, jnp.maximum(replay_state.size, 1))
+        b = jax.tree.map(lambda x: x[indices], replay_state.data)  # [K, B, ...], a minibatch per member
+        targets = ensemble.targets(model.normalizer, b.obs, b.reward, b.next_obs)
+        continues = 1.0 - b.terminated.astype(jnp.float32)
+        member_apply = lambda p: ensemble.apply_members(p, model.normalizer, b.obs, b.action)  # noqa: E731
+        (loss, mse), grads = jax.value_and_grad(
+            partial(losses.model_ensemble_loss, member_apply=member_apply, gaussian=ensemble.gaussian,
+                    learned_termination=ensemble.learned_termination), has_aux=True
+        )(model.params, targets, continues)
+        updates, opt_state = self.optimizers["model"].update(grads, model.opt_state, model.params)
+        model = model.replace(params=optax.apply_updates(model.params, updates), opt_state=opt_state)
+        return model, {"model_loss": loss, "model_mse": jnp.mean(mse)}
+
+    def update_once(self, state: MBACState, replay_state: ReplayState,
+                    key: chex.PRNGKey) -> tuple[MBACState, ReplayState, dict[str, jax.Array]]:
+        c, opts = self.config, self.optimizers
+        k_model, k_draw, k_target, k_pair, k_actor, k_reset = jax.random.split(key, 6)
+        model, metrics = self._model_update(state.model, replay_state, k_model)
+        model_step = self.model_step(model)
+
+        b = self.replay_buffer.sample_uniform(replay_state, k_draw, c.batch_size).batch
+        log_alpha = state.temperature.params["log_alpha"]
+        alpha = jnp.exp(log_alpha) if self.stochastic else jnp.float32(0.0)
+        current_policy = partial(self.policy_sample, state.policy.params)
+        target_critic = partial(self.critic_values, state.critic.target_params)
+        if c.value_kind == "q":
+            targets = losses.imagined_q_targets(
+                b.reward, b.next_obs, b.terminated, c.n_step, c.lam, alpha, c.discount, k_target,
+                policy_sample=current_policy, model_step=model_step,
+                bootstrap_q=lambda s, a: self.pair_value(target_critic(s, a), k_pair))
+        else:
+            targets = losses.imagined_value_targets(
+                b.obs, c.n_step, c.lam, alpha, c.discount, k_target, policy_sample=current_policy,
+                model_step=model_step, bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair))
+        (critic_loss, _), grads = jax.value_and_grad(losses.ensemble_regression_loss, has_aux=True)(
+            state.critic.params, lambda p: self.critic_values(p, b.obs, b.action), targets)
+        critic = gradient_step(state.critic, grads, opts["critic"])
+
+        fixed_critic = jax.lax.stop_gradient(critic.params)
+
+        def terminal_value(states, actions, log_probs):
+            values = jnp.mean(self.critic_values(fixed_critic, states, actions), axis=0)
+            return values - alpha * log_probs if c.value_kind == "q" else values
+
+        (policy_loss, (objective, log_prob)), grads = jax.value_and_grad(
+            partial(losses.pathwise_actor_loss, policy_sample=self.policy_sample, model_step=model_step,
+                    terminal_value=terminal_value), has_aux=True
+        )(state.policy.params, b.obs, jax.lax.stop_gradient(alpha), c.discount, c.horizon, k_actor, c.actor_lambda)
+        policy = gradient_step(state.policy, grads, opts["policy"])
+
+        temperature = state.temperature
+        if self.stochastic:
+            (_, alpha), grads = jax.value_and_grad(
+                lambda p: losses.sac_temperature_loss(p["log_alpha"], log_prob, self.target_entropy), has_aux=True
+            )(temperature.params)
+            temperature = gradient_step(temperature, grads, opts["temperature"])
+            metrics["entropy"] = -jnp.mean(log_prob)
+
+        new_state = MBACState(policy=policy, critic=soft_update(critic, c.tau), temperature=temperature,
+                              model=model, updates=state.updates + 1)
+        if c.reset_every is not None:
+            new_state = jax.lax.cond(new_state.updates % c.reset_every == 0,
+                                     partial(self._reset, jax.random.fold_in(k_reset, new_state.updates)),
+                                     lambda s: s, new_state)
+        metrics.update(critic_loss=critic_loss, policy_loss=policy_loss, value_target=jnp.mean(targets),
+                       alpha=alpha)
+        return new_state, replay_state, metrics
+
+    def _reset(self, key: jax.Array, state: MBACState) -> MBACState:
+        """Fresh policy, critics (and targets) and temperature; the model and its statistics kept."""
+        policy, critic, temperature = self._init_learners(key)
+        return state.replace(policy=policy, critic=critic, temperature=temperature)

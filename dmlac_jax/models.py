@@ -1,0 +1,188 @@
+"""The learned model of the model-based agent: an ensemble of ``K`` dynamics networks
+(:class:`~dmlac_jax.networks.DynamicsNet`) over normalised inputs and targets.
+
+Each member maps ``(s_n, a_n)`` — the state normalised by running statistics, the action scaled
+from its box to ``[-1, 1]`` — to a (Gaussian or deterministic) prediction of the normalised
+change ``(s' - s - mu_d) / sigma_d`` and reward ``(r - mu_r) / sigma_r``, and a continuation logit
+(``P(not terminated)``). The members' parameters are stacked on a leading ``[K]`` axis and always
+evaluated together by one ``vmap`` (never a loop over members).
+
+An imagined step gives every sample of a batch a member drawn at random: the batch (padded to a
+multiple of ``K``) is cut into ``K`` equal groups and group ``g`` goes through member
+``(g + shift) mod K`` with a random ``shift`` per step. The batch's samples are i.i.d. draws from
+the replay, so which group a sample falls in is itself random, and each sample meets a uniformly
+random member at every step. This costs one member's evaluation per sample, not ``K``;
+``member="mean"`` instead evaluates all members on every sample and averages their means.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import chex
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from dmlac_jax.networks import DynamicsNet
+
+
+@struct.dataclass
+class RunningStats:
+    """Running mean and variance (Welford) of ``[D]`` vectors: ``count``, ``mean``, ``m2``."""
+
+    count: jax.Array  # [] f32
+    mean: jax.Array  # [D]
+    m2: jax.Array  # [D] sum of squared deviations
+
+    @classmethod
+    def zeros(cls, dim: int) -> "RunningStats":
+        return cls(count=jnp.zeros((), jnp.float32), mean=jnp.zeros((dim,), jnp.float32),
+                   m2=jnp.zeros((dim,), jnp.float32))
+
+    def update(self, x: jax.Array) -> "RunningStats":
+        """Add one sample ``x [D]``."""
+        count = self.count + 1.0
+        delta = x - self.mean
+        mean = self.mean + delta / count
+        return RunningStats(count=count, mean=mean, m2=self.m2 + delta * (x - mean))
+
+    @property
+    def std(self) -> jax.Array:
+        """``[D]``: the population standard deviation, floored at 1e-4 (and 1 before two samples)."""
+        var = self.m2 / jnp.maximum(self.count, 1.0)
+        return jnp.where(self.count >= 2, jnp.sqrt(jnp.maximum(var, 1e-8)), 1.0)
+
+
+@struct.dataclass
+class Normalizer:
+    """The statistics the model's inputs and targets are normalised by: states ``[S]``,
+    state changes ``[S]`` and rewards ``[1]``."""
+
+    obs: RunningStats
+    delta: RunningStats
+    reward: RunningStats
+
+    @classmethod
+    def zeros(cls, obs_dim: int) -> "Normalizer":
+        return cls(RunningStats.zeros(obs_dim), RunningStats.zeros(obs_dim), RunningStats.zeros(1))
+
+    def update(self, obs: jax.Array, reward: jax.Array, next_obs: jax.Array) -> "Normalizer":
+        """Add one transition (unbatched)."""
+        return Normalizer(self.obs.update(obs), self.delta.update(next_obs - obs),
+                          self.reward.update(jnp.reshape(reward, (1,))))
+
+
+@struct.dataclass
+class ModelState:
+    """The ensemble's stacked parameters ``[K, ...]``, their optimiser state and the normaliser."""
+
+    params: Any
+    opt_state: Any
+    normalizer: Normalizer
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelEnsemble:
+    """``K`` dynamics members for observations ``[obs_dim]`` and actions in ``[action_low, action_high]``.
+
+    ``normalize=False`` feeds raw inputs and fits raw changes and rewards (the statistics are still
+    kept). ``member``: ``"random"`` (a random member per sample and step) or ``"mean"``."""
+
+    obs_dim: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    size: int = 5
+    hidden: tuple[int, ...] = (200, 200, 200)
+    activation: str = "silu"
+    layer_norm: bool = True
+    gaussian: bool = True
+    log_var_bounds: tuple[float, float] = (-10.0, 0.5)
+    normalize: bool = True
+    member: str = "random"
+    learned_termination: bool = True
+
+    @property
+    def net(self) -> DynamicsNet:
+        return DynamicsNet(self.obs_dim, tuple(self.hidden), self.activation, self.layer_norm, self.gaussian,
+                           tuple(self.log_var_bounds))
+
+    def init_params(self, key: chex.PRNGKey) -> Any:
+        """``[K, ...]`` parameters, each member from its own key."""
+        s = jnp.zeros((self.obs_dim,), jnp.float32)
+        a = jnp.zeros((len(self.action_low),), jnp.float32)
+        return jax.vmap(lambda k: self.net.init(k, s, a))(jax.random.split(key, self.size))
+
+    # ------------------------------------------------------------------ normalisation
+
+    def inputs(self, normalizer: Normalizer, obs: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The network's inputs for ``obs [..., S]`` and ``action [..., A]``."""
+        low = jnp.asarray(self.action_low, jnp.float32)
+        high = jnp.asarray(self.action_high, jnp.float32)
+        a_n = (action - 0.5 * (high + low)) / (0.5 * (high - low))
+        if not self.normalize:
+            return obs, a_n
+        return (obs - normalizer.obs.mean) / normalizer.obs.std, a_n
+
+    def targets(self, normalizer: Normalizer, obs: jax.Array, reward: jax.Array,
+                next_obs: jax.Array) -> jax.Array:
+        """``[..., S + 1]``: the (normalised) change ``s' - s`` and reward the members fit."""
+        delta, r = next_obs - obs, reward[..., None]
+        if self.normalize:
+            delta = (delta - normalizer.delta.mean) / normalizer.delta.std
+            r = (r - normalizer.reward.mean) / normalizer.reward.std
+        return jnp.concatenate([delta, r], axis=-1)
+
+    def decode(self, normalizer: Normalizer, obs: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """``(next_obs [..., S], reward [...])`` from a prediction ``y [..., S + 1]`` of :meth:`targets`."""
+        delta, r = y[..., :-1], y[..., -1]
+        if self.normalize:
+            delta = delta * normalizer.delta.std + normalizer.delta.mean
+            r = r * normalizer.reward.std[0] + normalizer.reward.mean[0]
+        return obs + delta, r
+
+    # ------------------------------------------------------------------ evaluation
+
+    def apply_members(self, params: Any, normalizer: Normalizer, obs: jax.Array,
+                      action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Member ``k`` on its own inputs ``obs [K, N, S]``, ``action [K, N, A]``:
+        ``(mean [K, N, S+1], log_var [K, N, S+1], logit [K, N])`` in normalised units."""
+        chex.assert_rank([obs, action], 3)
+        s_n, a_n = self.inputs(normalizer, obs, action)
+        return jax.vmap(self.net.apply)(params, s_n, a_n)
+
+    def step(self, params: Any, normalizer: Normalizer, obs: jax.Array, action: jax.Array,
+             key: chex.PRNGKey) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """One imagined step for a batch ``obs [B, S]``, ``action [B, A]``:
+        ``(next_obs [B, S], reward [B], continuation [B])``. A Gaussian member's prediction is a
+        reparameterised sample ``mean + exp(log_var / 2) eps``, so gradients flow through it;
+        ``continuation`` is the predicted ``P(not terminated)`` (1 without learned termination)."""
+        chex.assert_rank([obs, action], 2)
+        k_member, k_noise = jax.random.split(key)
+        if self.member == "mean":
+            tiled = lambda x: jnp.broadcast_to(x, (self.size,) + x.shape)  # noqa: E731
+            mean, log_var, logit = self.apply_members(params, normalizer, tiled(obs), tiled(action))
+            mean, logit = jnp.mean(mean, axis=0), jnp.mean(logit, axis=0)
+            log_var = jnp.log(jnp.mean(jnp.exp(log_var), axis=0))
+        else:
+            mean, log_var, logit = self._random_members(params, normalizer, obs, action, k_member)
+        y = mean + jnp.exp(0.5 * log_var) * jax.random.normal(k_noise, mean.shape) if self.gaussian else mean
+        next_obs, reward = self.decode(normalizer, obs, y)
+        continuation = jax.nn.sigmoid(logit) if self.learned_termination else jnp.ones_like(logit)
+        return next_obs, reward, continuation
+
+    def _random_members(self, params, normalizer, obs, action, key):
+        b, k = obs.shape[0], self.size
+        per_member = math.ceil(b / k)
+        pad = per_member * k - b
+        x = jnp.concatenate([obs, action], axis=-1)
+        x = jnp.concatenate([x, x[:pad]], axis=0) if pad else x
+        # Group g of the batch goes through member (g + shift) mod K: the groups are cut from
+        # i.i.d. replay draws, so a random shift per step gives each sample a random member.
+        shift = jax.random.randint(key, (), 0, k)
+        grouped = jnp.roll(x.reshape(k, per_member, -1), shift, axis=0)
+        s, a = grouped[..., :self.obs_dim], grouped[..., self.obs_dim:]
+        outs = self.apply_members(params, normalizer, s, a)
+        return tuple(jnp.roll(o, -shift, axis=0).reshape((per_member * k,) + o.shape[2:])[:b] for o in outs)

@@ -1,0 +1,341 @@
+"""The model-based agent (algo="mbac"): its losses against numpy and hand unrolls, the ensemble's
+member independence and random-member step, the normaliser, the continuation mask, and runs
+through every path (pure JAX with a checkpoint resume, the Gymnasium host loop)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dmlac_jax import Config, losses, train
+from dmlac_jax.agents import MBAC, make_agent
+from dmlac_jax.models import ModelEnsemble, Normalizer, RunningStats
+from dmlac_jax.replay import Transition
+
+TINY = dict(algo="mbac", env="pendulum", time_limit="standard", policy_hidden=(16,), embed_dim=16, sa_hidden=(16,),
+            value_hidden=(16,), model_hidden=(16,), ensemble_size=3, horizon=2, n_step=2, batch_size=32,
+            replay_capacity=512, updates_per_step=1, learning_starts=32, progress=False)
+
+
+def test_gaussian_nll_and_its_gradient_against_numpy():
+    rng = np.random.default_rng(0)
+    m, v, t = (rng.normal(size=(4, 3)).astype(np.float32) for _ in range(3))
+    expected = 0.5 * np.sum((t - m) ** 2 * np.exp(-v) + v + np.log(2 * np.pi), axis=-1)
+    np.testing.assert_allclose(losses.gaussian_nll(m, v, t), expected, rtol=1e-5)
+    # -log N(t; m, s^2) from scipy's formula: log(s sqrt(2 pi)) + (t - m)^2 / (2 s^2)
+    s = np.exp(0.5 * v)
+    np.testing.assert_allclose(expected, np.sum(np.log(s * np.sqrt(2 * np.pi)) + (t - m) ** 2 / (2 * s ** 2), -1),
+                               rtol=1e-5)
+    gm, gv = jax.grad(lambda m, v: losses.gaussian_nll(m, v, t).sum(), argnums=(0, 1))(m, v)
+    np.testing.assert_allclose(gm, (m - t) * np.exp(-v), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(gv, 0.5 * (1 - (t - m) ** 2 * np.exp(-v)), rtol=1e-5, atol=1e-6)
+
+
+def test_binary_cross_entropy_is_stable_and_matches_numpy():
+    x = np.array([-50.0, -2.0, 0.0, 3.0, 50.0], np.float32)
+    y = np.array([1.0, 0.0, 1.0, 1.0, 0.0], np.float32)
+    x64 = x.astype(np.float64)  # log sigmoid(x) = -log(1 + e^-x), log(1 - sigmoid(x)) = -log(1 + e^x)
+    expected = y * np.logaddexp(0, -x64) + (1 - y) * np.logaddexp(0, x64)
+    np.testing.assert_allclose(losses.binary_cross_entropy(jnp.asarray(x), jnp.asarray(y)), expected, rtol=1e-5)
+
+
+def test_running_stats_match_numpy():
+    xs = np.random.default_rng(1).normal(3.0, 2.0, size=(50, 2)).astype(np.float32)
+    stats = RunningStats.zeros(2)
+    for x in xs:
+        stats = stats.update(jnp.asarray(x))
+    np.testing.assert_allclose(stats.mean, xs.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(stats.std, xs.std(0), rtol=1e-4)
+    assert float(RunningStats.zeros(2).update(jnp.ones(2)).std[0]) == 1.0  # one sample: no scale yet
+
+
+def _ensemble(**kw):
+    return ModelEnsemble(3, (-2.0,), (2.0,), **{"size": 4, "hidden": (8,), **kw})
+
+
+def _normalizer(rng):
+    n = Normalizer.zeros(3)
+    for _ in range(20):
+        s = jnp.asarray(rng.normal(size=3), jnp.float32)
+        n = n.update(s, jnp.float32(rng.normal()), s + jnp.asarray(rng.normal(size=3) * 0.1, jnp.float32))
+    return n
+
+
+def test_model_targets_decode_back_to_next_state_and_reward():
+    rng = np.random.default_rng(2)
+    ens, norm = _ensemble(), _normalizer(rng)
+    obs, nxt = jnp.asarray(rng.normal(size=(5, 3)), jnp.float32), jnp.asarray(rng.normal(size=(5, 3)), jnp.float32)
+    r = jnp.asarray(rng.normal(size=5), jnp.float32)
+    y = ens.targets(norm, obs, r, nxt)
+    np.testing.assert_allclose(y[:, :3], (nxt - obs - norm.delta.mean) / norm.delta.std, rtol=1e-5, atol=1e-6)
+    back_obs, back_r = ens.decode(norm, obs, y)
+    np.testing.assert_allclose(back_obs, nxt, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(back_r, r, rtol=1e-5, atol=1e-5)
+
+
+def test_ensemble_members_are_independent():
+    ens = _ensemble()
+    norm = _normalizer(np.random.default_rng(3))
+    params = ens.init_params(jax.random.PRNGKey(0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (4, 6, 3))
+    act = jax.random.uniform(jax.random.PRNGKey(2), (4, 6, 1), minval=-2, maxval=2)
+    targets = jax.random.normal(jax.random.PRNGKey(3), (4, 6, 4))
+    continues = (jax.random.uniform(jax.random.PRNGKey(4), (4, 6)) > 0.3).astype(jnp.float32)
+    member_apply = lambda p: ens.apply_members(p, norm, obs, act)  # noqa: E731
+
+    def own_loss(p, i):  # member i's NLL and cross-entropy on its own minibatch, by hand
+        mean, log_var, logit = member_apply(p)
+        return (losses.gaussian_nll(mean[i], log_var[i], targets[i]).mean()
+                + losses.binary_cross_entropy(logit[i], continues[i]).mean())
+
+    grad_1 = jax.grad(own_loss)(params, 1)
+    for leaf in jax.tree.leaves(grad_1):  # member 1's loss reaches member 1's parameters only
+        assert all(float(jnp.abs(leaf[k]).sum()) == 0 for k in (0, 2, 3))
+        assert float(jnp.abs(leaf[1]).sum()) > 0
+    # The ensemble loss is the sum of the members' own losses, so its gradient for member k is
+    # member k's own gradient.
+    total = jax.grad(lambda p: losses.model_ensemble_loss(p, targets, continues, member_apply=member_apply,
+                                                          gaussian=True, learned_termination=True)[0])(params)
+    for k in range(4):
+        own = jax.grad(own_loss)(params, k)
+        for a, b in zip(jax.tree.leaves(total), jax.tree.leaves(own)):
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-4, atol=1e-6)
+    # Distinct members: different predictions for the same input.
+    mean, _, _ = ens.apply_members(params, norm, jnp.broadcast_to(obs[0, :1], (4, 1, 3)),
+                                   jnp.broadcast_to(act[0, :1], (4, 1, 1)))
+    assert len(set(np.round(np.asarray(mean[:, 0, 0]), 5))) == 4
+
+
+def test_random_member_step_gives_each_sample_one_whole_member():
+    ens = _ensemble(gaussian=False)
+    norm = _normalizer(np.random.default_rng(4))
+    params = ens.init_params(jax.random.PRNGKey(0))
+    b = 10  # not a multiple of the 4 members: padded
+    obs = jax.random.normal(jax.random.PRNGKey(1), (b, 3))
+    act = jax.random.uniform(jax.random.PRNGKey(2), (b, 1), minval=-2, maxval=2)
+    nxt, r, cont = ens.step(params, norm, obs, act, jax.random.PRNGKey(5))
+    tiled = lambda x: jnp.broadcast_to(x, (4,) + x.shape)  # noqa: E731
+    mean, _, logit = ens.apply_members(params, norm, tiled(obs), tiled(act))
+    every_obs, every_r = ens.decode(norm, tiled(obs), mean)  # [4, b, 3], [4, b]
+    chosen = []
+    for i in range(b):
+        match = [k for k in range(4) if np.allclose(every_obs[k, i], nxt[i], atol=1e-5)
+                 and np.isclose(every_r[k, i], r[i], atol=1e-5)
+                 and np.isclose(jax.nn.sigmoid(logit[k, i]), cont[i], atol=1e-6)]
+        assert len(match) == 1, (i, match)
+        chosen.append(match[0])
+    assert len(set(chosen)) > 1  # not one member for the whole batch
+    mean_next, _, _ = _ensemble(gaussian=False, member="mean").step(params, norm, obs, act, jax.random.PRNGKey(5))
+    np.testing.assert_allclose(mean_next, every_obs.mean(0), rtol=1e-5, atol=1e-5)
+
+
+def _linear_world():
+    """A known 1-D world for hand unrolls: s' = s + a, r = -s^2 - 0.1 a^2, continuation c(s)."""
+    def model_step(obs, action, key, cont=lambda s: jnp.ones(s.shape[:-1])):
+        return obs + action, -obs[..., 0] ** 2 - 0.1 * action[..., 0] ** 2, cont(obs)
+    policy = lambda w, obs, key: (w * obs, jnp.zeros(obs.shape[:-1]))  # noqa: E731
+    return model_step, policy
+
+
+def test_pathwise_objective_equals_a_hand_unroll_and_is_eq_4_8_at_h1():
+    model_step, policy = _linear_world()
+    v = lambda s: 2.0 * s[..., 0] - s[..., 0] ** 2  # noqa: E731
+    s0 = jnp.array([[0.5], [-1.0]])
+    w, gamma = jnp.float32(-0.3), 0.9
+
+    def by_hand(w, h):
+        s, total = s0[:, 0], 0.0
+        for j in range(h):
+            a = w * s
+            total = total + gamma ** j * (-s ** 2 - 0.1 * a ** 2)
+            s = s + a
+        return total + gamma ** h * (2.0 * s - s ** 2)
+
+    for h in (1, 3):
+        loss, (objective, _) = losses.pathwise_actor_loss(
+            w, s0, 0.0, gamma, h, jax.random.PRNGKey(0), policy_sample=policy, model_step=model_step,
+            terminal_value=lambda s, a, lp: v(s))
+        np.testing.assert_allclose(objective, by_hand(w, h), rtol=1e-5)
+        g = jax.grad(lambda w: losses.pathwise_actor_loss(
+            w, s0, 0.0, gamma, h, jax.random.PRNGKey(0), policy_sample=policy, model_step=model_step,
+            terminal_value=lambda s, a, lp: v(s))[0])(w)
+        np.testing.assert_allclose(g, jax.grad(lambda w: -jnp.mean(by_hand(w, h)))(w), rtol=1e-4)
+    # H = 1 with the deterministic policy and V is eq. 4.8, as DMLAC's loss computes it.
+    apply = dict(policy_apply=lambda w, s: w * s, transition_apply=lambda p, s, a: s + a,
+                 reward_apply=lambda p, s, a: -s[..., 0] ** 2 - 0.1 * a[..., 0] ** 2,
+                 value_apply=lambda p, s: v(s))
+    dmlac_loss, dmlac_obj = losses.dmlac_policy_loss(w, None, None, None, s0, gamma, **apply)
+    loss, (objective, _) = losses.pathwise_actor_loss(
+        w, s0, 0.0, gamma, 1, jax.random.PRNGKey(0), policy_sample=policy, model_step=model_step,
+        terminal_value=lambda s, a, lp: v(s))
+    np.testing.assert_allclose(objective, dmlac_obj, rtol=1e-6)
+    np.testing.assert_allclose(loss, dmlac_loss, rtol=1e-6)
+
+
+def test_lambda_weighted_actor_objective_mixes_horizons():
+    model_step, policy = _linear_world()
+    v = lambda s: -3.0 * s[..., 0] ** 2  # noqa: E731
+    s0, w = jnp.array([[0.7]]), jnp.float32(-0.5)
+    common = dict(policy_sample=policy, model_step=model_step, terminal_value=lambda s, a, lp: v(s))
+    h_step = [losses.pathwise_actor_loss(w, s0, 0.0, 0.9, h, jax.random.PRNGKey(0), **common)[1][0] for h in (1, 2, 3)]
+    lam = 0.5
+    _, (mixed, _) = losses.pathwise_actor_loss(w, s0, 0.0, 0.9, 3, jax.random.PRNGKey(0), lam, **common)
+    np.testing.assert_allclose(mixed, (h_step[0] + lam * h_step[1] + lam ** 2 * h_step[2]) / (1 + lam + lam ** 2),
+                               rtol=1e-5)
+
+
+def test_continuation_mask_zeroes_everything_after_an_imagined_termination():
+    # The world terminates (continuation 0) on the step leaving s >= 1; every reward and value after
+    # it must vanish, whatever they are.
+    model_step, policy = _linear_world()
+    terminating = lambda o, a, k: model_step(o, a, k, cont=lambda s: (s[..., 0] < 1.0).astype(jnp.float32))  # noqa: E731
+    s0 = jnp.array([[0.5]])
+    w = jnp.float32(1.0)  # s: 0.5 -> 1 -> 2 -> 4: the second step (from s = 1) terminates
+    common = dict(policy_sample=policy, model_step=terminating)
+    obj = lambda v: losses.pathwise_actor_loss(w, s0, 0.0, 0.9, 4, jax.random.PRNGKey(0),  # noqa: E731
+                                               terminal_value=lambda s, a, lp: v(s), **common)[1][0]
+    a0 = 0.5
+    first_two = -(0.5 ** 2) - 0.1 * a0 ** 2 + 0.9 * (-(1.0 ** 2) - 0.1 * 1.0 ** 2)
+    np.testing.assert_allclose(obj(lambda s: 1e6 + s[..., 0]), first_two, rtol=1e-6)
+    # The imagined value targets are masked the same way (lambda over horizons 1..3).
+    common = dict(policy_sample=lambda o, k: policy(w, o, k), model_step=terminating)
+    targets = losses.imagined_value_targets(s0, 3, 0.0, 0.0, 0.9, jax.random.PRNGKey(0),
+                                            bootstrap_value=lambda s: 7.0 + 0 * s[..., 0], **common)
+    np.testing.assert_allclose(targets, -(0.5 ** 2) - 0.1 * 0.25 + 0.9 * 7.0, rtol=1e-6)  # lam = 0: 1 step
+    targets = losses.imagined_value_targets(s0, 3, 1.0, 0.0, 0.9, jax.random.PRNGKey(0),
+                                            bootstrap_value=lambda s: 7.0 + 0 * s[..., 0], **common)
+    r0, r1 = -(0.25) - 0.025, -1.0 - 0.1
+    returns = [r0 + 0.9 * 7.0, r0 + 0.9 * r1, r0 + 0.9 * r1]  # after termination: nothing more
+    np.testing.assert_allclose(targets, np.mean(returns), rtol=1e-6)
+
+
+def test_q_targets_by_hand_and_one_step_is_the_sac_target():
+    model_step, _ = _linear_world()
+    log_p = 0.3
+    policy = lambda obs, key: (-0.5 * obs, jnp.full(obs.shape[:-1], log_p))  # noqa: E731
+    q = lambda s, a: s[..., 0] + 2 * a[..., 0]  # noqa: E731
+    r, s1, term = jnp.array([1.0, -1.0]), jnp.array([[0.4], [2.0]]), jnp.array([False, True])
+    alpha, gamma = 0.2, 0.9
+    y1 = losses.imagined_q_targets(r, s1, term, 1, 0.5, alpha, gamma, jax.random.PRNGKey(0),
+                                   policy_sample=policy, model_step=model_step, bootstrap_q=q)
+    sac = losses.sac_critic_targets(None, None, jnp.log(alpha), r, s1, term, gamma, jax.random.PRNGKey(0),
+                                    policy_sample=lambda p, o, k: policy(o, k),
+                                    q_apply=lambda p, s, a: q(s, a)[None])
+    np.testing.assert_allclose(y1, sac, rtol=1e-6)
+    # Two steps, lam = 0.5: G = (G0 + 0.5 G1) / 1.5 with G0 = soft Q(s'), G1 = soft r~ + gamma soft Q(s~_1).
+    y2 = losses.imagined_q_targets(r, s1, term, 2, 0.5, alpha, gamma, jax.random.PRNGKey(0),
+                                   policy_sample=policy, model_step=model_step, bootstrap_q=q)
+    s = np.array([0.4, 2.0])
+    a = -0.5 * s
+    g0 = s + 2 * a - alpha * log_p
+    s_1 = s + a
+    g1 = (-s ** 2 - 0.1 * a ** 2 - alpha * log_p) + gamma * (s_1 + 2 * (-0.5 * s_1) - alpha * log_p)
+    expected = np.array([1.0, -1.0]) + gamma * np.array([1.0, 0.0]) * (g0 + 0.5 * g1) / 1.5
+    np.testing.assert_allclose(y2, expected, rtol=1e-5)
+
+
+def test_bad_settings_name_the_field():
+    for field, value in (("ensemble_size", 0), ("horizon", 0), ("model_kind", "flow"), ("value_kind", "a"),
+                         ("actor_lambda", 2.0), ("grad_clip", 0.0), ("reset_every", 0), ("matmul_precision", "x")):
+        with pytest.raises(ValueError, match=f"Config.{field}="):
+            Config(algo="mbac", **{field: value})
+    with pytest.raises(ValueError, match="Config.replay="):
+        Config(algo="mbac", replay="prioritized")
+    with pytest.raises(ValueError, match="Config.model_log_var_bounds="):  # Gaussian-only option
+        Config(algo="mbac", model_kind="deterministic", model_log_var_bounds=(-5.0, 0.0))
+    with pytest.raises(ValueError, match="Config.target_entropy="):
+        Config(algo="mbac", policy_kind="deterministic", target_entropy=-1.0)
+    with pytest.raises(ValueError, match="Config.reset_every="):
+        Config(algo="sac", reset_every=10)
+    assert Config(algo="mbac").effective_replay == "uniform" and Config().effective_replay == "prioritized"
+
+
+def test_temperature_moves_towards_the_target_entropy():
+    agent = make_agent(Config(**TINY), 3, [-2.0], [2.0])
+    assert isinstance(agent, MBAC)
+    state = agent.init(jax.random.PRNGKey(0))
+    log_alpha = state.temperature.params["log_alpha"]
+    # Entropy -3 is below the target -1 (one action dimension): alpha must rise; entropy 3: fall.
+    for log_prob, direction in ((jnp.full((8,), 3.0), 1), (jnp.full((8,), -3.0), -1)):
+        g = jax.grad(lambda la: losses.sac_temperature_loss(la, log_prob, agent.target_entropy)[0])(log_alpha)
+        assert np.sign(-float(g)) == direction
+
+
+def _fill(agent, n=64, seed=0):
+    rng = np.random.default_rng(seed)
+    state = agent.init(jax.random.PRNGKey(seed))
+    buf = agent.replay_buffer
+    replay = buf.init(Transition(jnp.zeros(3), jnp.zeros(1), jnp.zeros(()), jnp.zeros(3), jnp.zeros((), bool)))
+    for _ in range(n):
+        s = rng.normal(size=3).astype(np.float32)
+        a = rng.uniform(-2, 2, size=1).astype(np.float32)
+        tr = Transition(jnp.asarray(s), jnp.asarray(a), jnp.float32(-np.sum(s ** 2)), jnp.asarray(s * 0.9 + a[0] * 0.1),
+                        jnp.bool_(False))
+        state = agent.observe(state, tr)
+        replay = buf.add(replay, tr)
+    return state, replay
+
+
+@pytest.mark.parametrize("overrides", [dict(), dict(value_kind="v", policy_kind="deterministic",
+                                                    model_kind="deterministic", model_member="mean",
+                                                    termination="none", actor_lambda=0.7, grad_clip=1.0)])
+def test_update_changes_every_learner_and_is_finite(overrides):
+    agent = make_agent(Config(**{**TINY, **overrides}), 3, [-2.0], [2.0])
+    state, replay = _fill(agent)
+    new, _, metrics = jax.jit(agent.update_once)(state, replay, jax.random.PRNGKey(1))
+    assert all(np.isfinite(float(v)) for v in metrics.values()), metrics
+    for name in ("policy", "critic"):
+        before, after = jax.tree.leaves(getattr(state, name).params), jax.tree.leaves(getattr(new, name).params)
+        assert any(not np.array_equal(a, b) for a, b in zip(before, after)), name
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(state.model.params),
+                                                        jax.tree.leaves(new.model.params)))
+    assert int(new.updates) == 1
+
+
+def test_resets_restore_fresh_learners_and_keep_the_model():
+    agent = make_agent(Config(**{**TINY, "reset_every": 2}), 3, [-2.0], [2.0])
+    state, replay = _fill(agent)
+    update = jax.jit(agent.update_once)
+    once, _, _ = update(state, replay, jax.random.PRNGKey(1))
+    twice, _, _ = update(once, replay, jax.random.PRNGKey(2))
+    fresh = agent._init_learners(jax.random.fold_in(jax.random.split(jax.random.PRNGKey(2), 6)[5], 2))
+    for got, want in zip(jax.tree.leaves(twice.policy.params), jax.tree.leaves(fresh[0].params)):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)  # jitted vs eager initialisation
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(once.model.params),
+                                                        jax.tree.leaves(twice.model.params)))  # model trained on
+    assert not np.array_equal(jax.tree.leaves(once.policy.params)[0], jax.tree.leaves(twice.policy.params)[0])
+
+
+def test_trains_resumes_bit_exactly_and_evaluates(tmp_path, monkeypatch):
+    from dmlac_jax import checkpoint as ckpt
+    from dmlac_jax.evaluation import evaluate
+
+    c = Config(**TINY, total_steps=120, num_seeds=2, chunk_size=60)
+    full = train(c)
+    assert math.isfinite(float(full.rewards.sum())) and set(full.metrics) >= {"model_loss", "policy_loss", "alpha"}
+    real_save = ckpt.save
+
+    def save_then_crash(*args, **kwargs):
+        real_save(*args, **kwargs)
+        raise KeyboardInterrupt("simulated interruption after the first chunk")
+
+    monkeypatch.setattr(ckpt, "save", save_then_crash)
+    with pytest.raises(KeyboardInterrupt):
+        train(c, checkpoint_dir=str(tmp_path))
+    monkeypatch.setattr(ckpt, "save", real_save)
+    resumed = train(c, checkpoint_dir=str(tmp_path))
+    np.testing.assert_array_equal(resumed.rewards, full.rewards)
+    for a, b in zip(jax.tree.leaves(resumed.agent), jax.tree.leaves(full.agent)):
+        np.testing.assert_array_equal(a, b)
+    # The normaliser saw every transition of each seed.
+    np.testing.assert_array_equal(np.asarray(full.agent.model.normalizer.obs.count), [120.0, 120.0])
+    returns = evaluate(full, "Pendulum-v1", episodes=1)
+    assert np.asarray(returns).shape[0] == 2 and np.all(np.asarray(returns) < 0)
+
+
+@pytest.mark.slow
+def test_gymnasium_host_loop_runs_the_same_agent():
+    r = train(Config(**{**TINY, "env": "Pendulum-v1"}, total_steps=64, num_seeds=2))
+    assert r.rewards.shape == (2, 64) and np.isfinite(r.metrics["critic_loss"][:, -1]).all()

@@ -1,0 +1,91 @@
+"""The standard-protocol benchmark: the presets, a tiny run of ``benchmarks/standard/run.py``
+(resumable: a second call skips the finished group) and ``report.py``'s rliable figures checked
+against an independent numpy IQM and a hand-computed probability of improvement."""
+
+import importlib.util
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from dmlac_jax import Config
+
+_BENCH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "standard")
+sys.path.insert(0, os.path.dirname(_BENCH))  # for benchmarks/_common.py
+
+
+def _load(name):  # by path, under its own name: benchmarks/thesis has scripts of the same names
+    spec = importlib.util.spec_from_file_location(f"standard_{name}", os.path.join(_BENCH, f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+report, standard_run = _load("report"), _load("run")
+
+
+@pytest.mark.parametrize("name", ["pendulum-v1", "mountaincar-v0", "reacher-v5", "halfcheetah-v5"])
+def test_standard_presets_are_mbac_and_take_sac_and_ddpg_as_they_are(name):
+    c = Config.preset(name)
+    assert c.algo == "mbac" and c.effective_time_limit == "standard" and c.discount == 0.99
+    assert c.eval_every == 1000 and c.eval_episodes == 10 and c.effective_replay == "uniform"
+    for algo in ("sac", "ddpg"):
+        other = Config.preset(name, algo=algo)
+        assert other.algo == algo and other.effective_replay == "uniform"
+    assert Config.preset(name, num_seeds=5, seed=7, total_steps=5000).num_seeds == 5
+
+
+def _fake_group(root, algo, seeds, returns):
+    d = os.path.join(root, "pendulum-v1", algo, f"seeds-{seeds[0]}-{seeds[-1]}")
+    os.makedirs(d)
+    with open(os.path.join(d, "evals.json"), "w") as f:
+        json.dump({"task": "pendulum-v1", "algo": algo, "seeds": seeds, "step": [1000, 2000],
+                   "returns": returns, "wall_seconds": 60.0, "updates_per_second": 10.0, "command": f"run {algo}"}, f)
+
+
+def test_report_statistics_match_an_independent_computation(tmp_path):
+    rng = np.random.default_rng(0)
+    new = rng.normal([-400, -150], 30, size=(8, 2))
+    base = rng.normal([-900, -300], 60, size=(8, 2))
+    _fake_group(tmp_path, "mbac", list(range(0, 4)), new[:4].tolist())
+    _fake_group(tmp_path, "mbac", list(range(4, 8)), new[4:].tolist())
+    _fake_group(tmp_path, "sac", list(range(0, 8)), base.tolist())
+    _fake_group(tmp_path, "ddpg", list(range(2, 10)), rng.normal(-500, 50, size=(8, 2)).tolist())
+    runs = report.common_seeds(report.load_task(str(tmp_path / "pendulum-v1")))
+    assert runs["mbac"]["seeds"] == list(range(2, 8)) == runs["ddpg"]["seeds"]  # seeds all ran
+    s = report.statistics(runs, reps=200)
+    for algo in runs:  # IQM: scipy's 25 % trimmed mean of the seeds at each checkpoint
+        np.testing.assert_allclose(s["iqm"][algo], stats.trim_mean(runs[algo]["returns"], 0.25, axis=0), rtol=1e-9)
+        lo, hi = np.asarray(s["iqm_ci"][algo]).T
+        assert np.all(lo <= np.asarray(s["iqm"][algo]) + 1e-9) and np.all(np.asarray(s["iqm"][algo]) <= hi + 1e-9)
+    # P(mbac > sac) by hand: the fraction of (i, j) pairs with x_i > y_j (ties count half).
+    x, y = runs["mbac"]["returns"], runs["sac"]["returns"]
+    for k in range(2):
+        by_hand = np.mean((x[:, k, None] > y[None, :, k]) + 0.5 * (x[:, k, None] == y[None, :, k]))
+        assert s["probability_of_improvement"]["sac"][k][0] == pytest.approx(by_hand)
+    # The performance profile at tau: the fraction of runs scoring above it.
+    tau = np.asarray(s["profile"]["tau"])
+    np.testing.assert_allclose(s["profile"]["sac"], [(y[:, -1] > t).mean() for t in tau])
+    doc = tmp_path / "STANDARD.md"
+    doc.write_text("intro\n<!-- tables: benchmarks/standard/report.py -->\nold tables\n")
+    assert report.main(["--out-root", str(tmp_path), "--doc", str(doc), "--reps", "100"]) == 0
+    text = doc.read_text()
+    assert text.startswith("intro") and "old tables" not in text and "| mbac | 6 |" in text
+    assert (tmp_path / "pendulum-v1.png").exists() and (tmp_path / "pendulum-v1-profile.png").exists()
+
+
+@pytest.mark.slow
+def test_tiny_run_writes_evaluations_and_resumes_as_finished(tmp_path, capsys):
+    args = ["pendulum-v1", "--algos", "sac", "--seeds", "2", "--group", "2", "--steps", "40", "--eval-every", "20",
+            "--eval-episodes", "1", "--out-root", str(tmp_path), "--no-progress",
+            "--set", "policy_hidden=[8]", "--set", "embed_dim=8", "--set", "sa_hidden=[8]", "--set", "batch_size=8",
+            "--set", "learning_starts=10"]
+    assert standard_run.main(args) == 0
+    with open(tmp_path / "pendulum-v1" / "sac" / "seeds-0-1" / "evals.json") as f:
+        g = json.load(f)
+    assert g["step"] == [20, 40] and np.asarray(g["returns"]).shape == (2, 2) and g["seeds"] == [0, 1]
+    assert standard_run.main(args) == 0
+    assert "finished, skipped" in capsys.readouterr().out
