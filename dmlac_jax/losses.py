@@ -475,7 +475,7 @@ def pathwise_actor_loss(
     policy_sample: Callable,
     model_step: Callable,
     terminal_value: Callable,
-) -> tuple[jax.Array, jax.Array]:
+) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
     """The H-step pathwise objective through the model, negated for descent:
 
         J(s_0) = sum_{j<H} gamma^j C_j (r~_j - alpha log pi(a~_j|s~_j)) + gamma^H C_H v(s~_H, a~_H)

@@ -88,8 +88,10 @@ class ModelState:
 class ModelEnsemble:
     """``K`` dynamics members for observations ``[obs_dim]`` and actions in ``[action_low, action_high]``.
 
-    ``normalize=False`` feeds raw inputs and fits raw changes and rewards (the statistics are still
-    kept). ``member``: ``"random"`` (a random member per sample and step) or ``"mean"``."""
+    ``normalize=False`` feeds raw states and fits raw changes and rewards (the statistics are still
+    kept; actions are always scaled to [-1, 1]). ``member``: ``"random"`` (a random member per sample
+    and step) or ``"mean"`` (the members' mixture: the mean of their means, their mean variance plus
+    the variance of their means, the mean of their continuation probabilities)."""
 
     obs_dim: int
     action_low: tuple[float, ...]
@@ -97,7 +99,7 @@ class ModelEnsemble:
     size: int = 5
     hidden: tuple[int, ...] = (200, 200, 200)
     activation: str = "silu"
-    layer_norm: bool = True
+    layer_norm: bool = False
     gaussian: bool = True
     log_var_bounds: tuple[float, float] = (-10.0, 0.5)
     normalize: bool = True
@@ -161,16 +163,18 @@ class ModelEnsemble:
         ``continuation`` is the predicted ``P(not terminated)`` (1 without learned termination)."""
         chex.assert_rank([obs, action], 2)
         k_member, k_noise = jax.random.split(key)
-        if self.member == "mean":
+        if self.member == "mean":  # the members' mixture: its mean, variance and continuation
             tiled = lambda x: jnp.broadcast_to(x, (self.size,) + x.shape)  # noqa: E731
-            mean, log_var, logit = self.apply_members(params, normalizer, tiled(obs), tiled(action))
-            mean, logit = jnp.mean(mean, axis=0), jnp.mean(logit, axis=0)
-            log_var = jnp.log(jnp.mean(jnp.exp(log_var), axis=0))
+            means, log_vars, logits = self.apply_members(params, normalizer, tiled(obs), tiled(action))
+            mean = jnp.mean(means, axis=0)
+            var = jnp.mean(jnp.exp(log_vars), axis=0) + jnp.var(means, axis=0)
+            log_var, p_continue = jnp.log(var), jnp.mean(jax.nn.sigmoid(logits), axis=0)
         else:
             mean, log_var, logit = self._random_members(params, normalizer, obs, action, k_member)
+            p_continue = jax.nn.sigmoid(logit)
         y = mean + jnp.exp(0.5 * log_var) * jax.random.normal(k_noise, mean.shape) if self.gaussian else mean
         next_obs, reward = self.decode(normalizer, obs, y)
-        continuation = jax.nn.sigmoid(logit) if self.learned_termination else jnp.ones_like(logit)
+        continuation = p_continue if self.learned_termination else jnp.ones_like(p_continue)
         return next_obs, reward, continuation
 
     def _random_members(self, params, normalizer, obs, action, key):
@@ -178,7 +182,7 @@ class ModelEnsemble:
         per_member = math.ceil(b / k)
         pad = per_member * k - b
         x = jnp.concatenate([obs, action], axis=-1)
-        x = jnp.concatenate([x, x[:pad]], axis=0) if pad else x
+        x = jnp.concatenate([x, jnp.resize(x, (pad, x.shape[-1]))], axis=0) if pad else x  # wraps if pad > b
         # Group g of the batch goes through member (g + shift) mod K: the groups are cut from
         # i.i.d. replay draws, so a random shift per step gives each sample a random member.
         shift = jax.random.randint(key, (), 0, k)

@@ -24,10 +24,9 @@ def test_gaussian_nll_and_its_gradient_against_numpy():
     m, v, t = (rng.normal(size=(4, 3)).astype(np.float32) for _ in range(3))
     expected = 0.5 * np.sum((t - m) ** 2 * np.exp(-v) + v + np.log(2 * np.pi), axis=-1)
     np.testing.assert_allclose(losses.gaussian_nll(m, v, t), expected, rtol=1e-5)
-    # -log N(t; m, s^2) from scipy's formula: log(s sqrt(2 pi)) + (t - m)^2 / (2 s^2)
-    s = np.exp(0.5 * v)
-    np.testing.assert_allclose(expected, np.sum(np.log(s * np.sqrt(2 * np.pi)) + (t - m) ** 2 / (2 * s ** 2), -1),
-                               rtol=1e-5)
+    # The same as -log of the density, from scipy's normal distribution with sigma = exp(v / 2).
+    from scipy.stats import norm
+    np.testing.assert_allclose(losses.gaussian_nll(m, v, t), -norm.logpdf(t, m, np.exp(0.5 * v)).sum(-1), rtol=1e-5)
     gm, gv = jax.grad(lambda m, v: losses.gaussian_nll(m, v, t).sum(), argnums=(0, 1))(m, v)
     np.testing.assert_allclose(gm, (m - t) * np.exp(-v), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(gv, 0.5 * (1 - (t - m) ** 2 * np.exp(-v)), rtol=1e-5, atol=1e-6)
@@ -127,6 +126,12 @@ def test_random_member_step_gives_each_sample_one_whole_member():
         assert len(match) == 1, (i, match)
         chosen.append(match[0])
     assert len(set(chosen)) > 1  # not one member for the whole batch
+    # The assignment is drawn from the key: some key moves sample 0 to another member.
+    others = {int(np.argmin([np.abs(every_obs[k, 0] - ens.step(params, norm, obs, act, jax.random.PRNGKey(s))[0][0]).sum()
+                             for k in range(4)])) for s in range(6, 14)}
+    assert len(others | {chosen[0]}) > 1
+    # A batch smaller than the padding (2 samples, 4 members) still steps.
+    assert ens.step(params, norm, obs[:2], act[:2], jax.random.PRNGKey(5))[0].shape == (2, 3)
     mean_next, _, _ = _ensemble(gaussian=False, member="mean").step(params, norm, obs, act, jax.random.PRNGKey(5))
     np.testing.assert_allclose(mean_next, every_obs.mean(0), rtol=1e-5, atol=1e-5)
 
@@ -234,6 +239,13 @@ def test_q_targets_by_hand_and_one_step_is_the_sac_target():
     g1 = (-s ** 2 - 0.1 * a ** 2 - alpha * log_p) + gamma * (s_1 + 2 * (-0.5 * s_1) - alpha * log_p)
     expected = np.array([1.0, -1.0]) + gamma * np.array([1.0, 0.0]) * (g0 + 0.5 * g1) / 1.5
     np.testing.assert_allclose(y2, expected, rtol=1e-5)
+    # An imagined termination on the first model step (continuation 0) leaves only r~_0 in G1.
+    ending = lambda o, a, k: (*model_step(o, a, k)[:2], jnp.zeros(o.shape[:-1]))  # noqa: E731
+    y_end = losses.imagined_q_targets(r, s1, term, 2, 0.5, alpha, gamma, jax.random.PRNGKey(0),
+                                      policy_sample=policy, model_step=ending, bootstrap_q=q)
+    g1_end = -s ** 2 - 0.1 * a ** 2 - alpha * log_p
+    np.testing.assert_allclose(y_end, np.array([1.0, -1.0]) + gamma * np.array([1.0, 0.0]) * (g0 + 0.5 * g1_end) / 1.5,
+                               rtol=1e-5)
 
 
 def test_bad_settings_name_the_field():
@@ -292,6 +304,8 @@ def test_update_changes_every_learner_and_is_finite(overrides):
     assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(state.model.params),
                                                         jax.tree.leaves(new.model.params)))
     assert int(new.updates) == 1
+    moved = not np.array_equal(state.temperature.params["log_alpha"], new.temperature.params["log_alpha"])
+    assert moved == (agent.config.policy_kind == "gaussian")  # a deterministic policy has no temperature
 
 
 def test_resets_restore_fresh_learners_and_keep_the_model():
@@ -339,3 +353,12 @@ def test_trains_resumes_bit_exactly_and_evaluates(tmp_path, monkeypatch):
 def test_gymnasium_host_loop_runs_the_same_agent():
     r = train(Config(**{**TINY, "env": "Pendulum-v1"}, total_steps=64, num_seeds=2))
     assert r.rewards.shape == (2, 64) and np.isfinite(r.metrics["critic_loss"][:, -1]).all()
+
+
+def test_gradient_clipping_is_member_by_member():
+    from dmlac_jax.agents.common import clip_members
+
+    grads = {"w": jnp.array([[3.0, 4.0], [0.3, 0.4], [30.0, 40.0]])}  # member norms 5, 0.5, 50
+    clipped = clip_members(grads, 1.0)["w"]
+    np.testing.assert_allclose(clipped, [[0.6, 0.8], [0.3, 0.4], [0.6, 0.8]], rtol=1e-6)  # member 1 untouched
+    assert clip_members(grads, None) is grads

@@ -299,13 +299,16 @@ def test_periodic_evaluation_in_the_gymnasium_counterpart():
 @pytest.mark.parametrize("env, algo", [
     ("pendulum-episodic", "ddpg"), ("mountaincar", "ddpg"), ("reacher", "dmlac"), ("reacher", "ddpg"),
     ("MountainCarContinuous-v0", "ddpg"), ("pendulum-episodic", "sac"), ("Pendulum-v1", "sac"),
+    ("pendulum-episodic", "mbac"), ("reacher", "mbac"),
 ])
 def test_short_run_for_every_env_and_algorithm(env, algo):
     """The combinations the tests above do not already train (pendulum x DMLAC/DDPG, episodic and
-    mountaincar DMLAC, Pendulum-v1 DMLAC, and pendulum SAC in test_sac.py are covered there); SAC
-    on an episodic task and on the Gymnasium host loop."""
+    mountaincar DMLAC, Pendulum-v1 DMLAC, pendulum SAC in test_sac.py, pendulum and Pendulum-v1
+    mbac in test_mbac.py are covered there); SAC on an episodic task and on the Gymnasium host
+    loop; mbac on an episodic task and on Brax."""
     preset = {"pendulum-episodic": "pendulum-episodic", "mountaincar": "mountaincar", "reacher": "reacher"}
-    config = (tiny(preset[env], algo=algo, total_steps=30, chunk_size=30) if env in preset else
+    extra = dict(replay="uniform", model_hidden=(16,), ensemble_size=2, horizon=2) if algo == "mbac" else {}
+    config = (tiny(preset[env], algo=algo, total_steps=30, chunk_size=30, **extra) if env in preset else
               Config(env=env, algo=algo, **{**TINY, "total_steps": 30, "chunk_size": 30,
                                             "obs_scale": (1.0, 10.0) if "MountainCar" in env else None}))
     r = train(config)

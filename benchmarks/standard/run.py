@@ -11,7 +11,7 @@ Usage::
 ``TASK`` is a standard preset: ``pendulum-v1``, ``mountaincar-v0``, ``reacher-v5`` or
 ``halfcheetah-v5``. Every algorithm runs on the same training seeds ``seed .. seed + seeds - 1``,
 ``--group`` seeds vmapped per ``train`` call, and is evaluated on the same evaluation seeds
-(``dmlac_jax.evaluation``: 10,000 + the seed's index in its group, disjoint from training seeds).
+(Gymnasium seed 10,000 + t + the seed's index in its group at step t).
 Each group is checkpointed after every chunk; rerunning the command resumes an interrupted group
 and skips a finished one (``--force`` starts the selected ones afresh). Output under
 ``--out-root`` (default ``docs/standard``)::

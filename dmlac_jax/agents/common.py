@@ -43,6 +43,16 @@ def adam(learning_rate: float, grad_clip: float | None = None) -> optax.Gradient
     return optax.chain(optax.clip_by_global_norm(grad_clip), optax.adam(learning_rate))
 
 
+def clip_members(grads: Any, max_norm: float | None) -> Any:
+    """Each ensemble member's gradient (leaves ``[K, ...]``, members on the leading axis) clipped
+    to the global norm ``max_norm`` on its own, so one member's large gradient leaves the others'
+    steps alone; unchanged when ``max_norm`` is ``None``."""
+    if max_norm is None:
+        return grads
+    clip = optax.clip_by_global_norm(max_norm)
+    return jax.vmap(lambda g: clip.update(g, clip.init(g))[0])(grads)
+
+
 def gradient_step(net: NetState, grads: Any, optimizer: optax.GradientTransformation) -> NetState:
     updates, opt_state = optimizer.update(grads, net.opt_state, net.params)
     return net.replace(params=optax.apply_updates(net.params, updates), opt_state=opt_state)

@@ -2,9 +2,10 @@
 points — stochastic models and policies — with the ingredients of its descendants (SAC-SVG(H),
 MAAC, DHMBPO): an ensemble of Gaussian models over normalised inputs and deltas with a learned
 continuation, a tanh-Gaussian (or deterministic) policy trained by the H-step pathwise objective
-through the model, and an ensemble of V or Q with LayerNorm whose targets are lambda-returns
-imagined in the model. With ``ensemble_size=1``, a deterministic model and policy, ``horizon=1``
-and ``value_kind="v"`` its actor objective is eq. 4.8 (``tests/test_mbac.py``)."""
+through the model, and an ensemble of V or Q (optionally with LayerNorm) whose targets are
+lambda-returns imagined in the model. With ``ensemble_size=1``, a deterministic model and policy,
+``termination="none"``, ``horizon=1`` and ``value_kind="v"`` its actor objective is eq. 4.8
+(``tests/test_mbac.py``)."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ import optax
 from flax import struct
 
 from dmlac_jax import distributions, losses
-from dmlac_jax.agents.common import AgentBase, NetState, adam, gradient_step, init_net, soft_update
+from dmlac_jax.agents.common import AgentBase, NetState, adam, clip_members, gradient_step, init_net, soft_update
 from dmlac_jax.models import ModelEnsemble, ModelState, Normalizer
 from dmlac_jax.networks import CriticEnsemble, GaussianPolicy, Policy, ValueEnsemble
 from dmlac_jax.replay import ReplayState, Transition
@@ -84,8 +85,9 @@ class MBAC(AgentBase):
     @property
     def optimizers(self) -> dict[str, optax.GradientTransformation]:
         c = self.config
-        return {"policy": adam(c.policy_lr, c.grad_clip), "critic": adam(c.critic_lr, c.grad_clip),
-                "model": adam(c.model_lr, c.grad_clip), "temperature": adam(c.alpha_lr)}
+        # The ensembles' gradients are clipped member by member (clip_members) before Adam.
+        return {"policy": adam(c.policy_lr, c.grad_clip), "critic": adam(c.critic_lr),
+                "model": adam(c.model_lr), "temperature": adam(c.alpha_lr)}
 
     @property
     def stochastic(self) -> bool:
@@ -173,6 +175,7 @@ class MBAC(AgentBase):
             partial(losses.model_ensemble_loss, member_apply=member_apply, gaussian=ensemble.gaussian,
                     learned_termination=ensemble.learned_termination), has_aux=True
         )(model.params, targets, continues)
+        grads = clip_members(grads, c.grad_clip)
         updates, opt_state = self.optimizers["model"].update(grads, model.opt_state, model.params)
         model = model.replace(params=optax.apply_updates(model.params, updates), opt_state=opt_state)
         return model, {"model_loss": loss, "model_mse": jnp.mean(mse)}
@@ -200,7 +203,7 @@ class MBAC(AgentBase):
                 model_step=model_step, bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair))
         (critic_loss, _), grads = jax.value_and_grad(losses.ensemble_regression_loss, has_aux=True)(
             state.critic.params, lambda p: self.critic_values(p, b.obs, b.action), targets)
-        critic = gradient_step(state.critic, grads, opts["critic"])
+        critic = gradient_step(state.critic, clip_members(grads, c.grad_clip), opts["critic"])
 
         fixed_critic = jax.lax.stop_gradient(critic.params)
 
