@@ -24,7 +24,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 README = os.path.join(ROOT, "README.md")
 SHORT = dict(policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,), batch_size=16,
              updates_per_step=1, learning_starts=20, replay_capacity=1_000, total_steps=60, chunk_size=20,
-             model_hidden=(16,), ensemble_size=2, horizon=2, eval_every=30, eval_episodes=1)
+             model_hidden=(16,), ensemble_size=2, horizon=2)
+SHORT_EVALUATION = dict(eval_every=30, eval_episodes=1)  # for the presets that evaluate
 # Commands of the bash blocks that set up a machine, or are this test suite itself.
 NOT_RUN_HERE = ("python3 -m venv ", ". .venv/bin/activate", "pip install ", "python -m pytest tests")
 
@@ -55,7 +56,7 @@ def blocks(language: str) -> list[str]:
 @pytest.fixture
 def short_presets(monkeypatch, tmp_path):
     for name, fields in list(PRESETS.items()):
-        monkeypatch.setitem(PRESETS, name, {**fields, **SHORT})
+        monkeypatch.setitem(PRESETS, name, {**fields, **SHORT, **(SHORT_EVALUATION if "eval_every" in fields else {})})
     monkeypatch.chdir(tmp_path)
     return tmp_path
 

@@ -102,43 +102,40 @@ def statistics(runs: dict[str, dict], reps: int, seed: int = 0) -> dict:
     return out
 
 
-def plot_task(task: str, runs: dict[str, dict], stats: dict, out_root: str) -> list[str]:
+def _bands(path: str, title: str, xlabel: str, ylabel: str, curves: list[tuple]) -> str:
+    """One figure of ``(label, x, y, low, high, marker)`` curves with shaded bands, saved to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for algo, a in runs.items():
-        steps = np.asarray(a["step"])
-        ci = np.asarray(stats["iqm_ci"][algo])
-        ax.plot(steps, stats["iqm"][algo], marker="o", label=f"{algo} ({len(a['seeds'])} seeds)")
-        ax.fill_between(steps, ci[:, 0], ci[:, 1], alpha=0.25)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("evaluation return (IQM, 95% CI)")
-    ax.set_title(f"{task}: deterministic policy, real Gymnasium env")
+    for label, x, y, low, high, marker in curves:
+        ax.plot(x, y, marker=marker, label=label)
+        ax.fill_between(x, low, high, alpha=0.25)
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     ax.grid(alpha=0.3)
     ax.legend()
-    curve = os.path.join(out_root, f"{task}.png")
     fig.tight_layout()
-    fig.savefig(curve, dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
+    return path
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+
+def plot_task(task: str, runs: dict[str, dict], stats: dict, out_root: str) -> list[str]:
+    """``<task>.png`` (IQM curves with CI bands) and ``<task>-profile.png`` (final performance profiles)."""
+    curves = []
+    for algo, a in runs.items():
+        ci = np.asarray(stats["iqm_ci"][algo])
+        curves.append((f"{algo} ({len(a['seeds'])} seeds)", np.asarray(a["step"]), stats["iqm"][algo],
+                       ci[:, 0], ci[:, 1], "o"))
+    curve = _bands(os.path.join(out_root, f"{task}.png"), f"{task}: deterministic policy, real Gymnasium env",
+                   "environment steps", "evaluation return (IQM, 95% CI)", curves)
     taus = np.asarray(stats["profile"]["tau"])
-    for algo in runs:
-        ax.plot(taus, stats["profile"][algo], label=algo)
-        band = np.asarray(stats["profile_ci"][algo])
-        ax.fill_between(taus, band[0], band[1], alpha=0.2)
-    ax.set_xlabel(f"final return tau (step {runs[next(iter(runs))]['step'][-1]})")
-    ax.set_ylabel("fraction of runs with return > tau")
-    ax.set_title(f"{task}: performance profile at the final budget")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    profile = os.path.join(out_root, f"{task}-profile.png")
-    fig.tight_layout()
-    fig.savefig(profile, dpi=110)
-    plt.close(fig)
+    curves = [(algo, taus, stats["profile"][algo], *np.asarray(stats["profile_ci"][algo]), None) for algo in runs]
+    profile = _bands(os.path.join(out_root, f"{task}-profile.png"), f"{task}: performance profile at the final budget",
+                     f"final return tau (step {runs[next(iter(runs))]['step'][-1]})",
+                     "fraction of runs with return > tau", curves)
     return [curve, profile]
 
 

@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             done = os.path.join(run_dir, "evals.json")
             if os.path.exists(done) and not args.force:
                 with open(done) as f:
-                    if json.load(f)["config"] == config.to_dict():
+                    if type(config).from_dict(json.load(f)["config"]) == config:  # JSON holds lists for tuples
                         print(f"{run_dir}: finished, skipped", flush=True)
                         continue
                 raise SystemExit(f"{run_dir} holds a run of another config; use --force or another --out-root")
