@@ -345,10 +345,7 @@ def sac_critic_loss(
     Returns ``(loss, td_error [B])`` with ``td = y - mean_i Q_i(s, a)`` (for priorities).
     """
     chex.assert_rank([obs, action, targets], [2, 2, 1])
-    q = q_apply(params, obs, action)  # [N, B]
-    errors = sg(targets)[None] - q
-    loss = jnp.sum(jax.vmap(lambda e: weighted_mean(0.5 * jnp.square(e), weights))(errors))
-    return loss, jnp.mean(errors, axis=0)
+    return ensemble_regression_loss(params, lambda p: q_apply(p, obs, action), targets, weights)
 
 
 def sac_actor_loss(

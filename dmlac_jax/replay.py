@@ -265,11 +265,13 @@ class ReplayBuffer:
             batch,
         )
 
-    def sample_uniform(self, state: ReplayState, key: chex.PRNGKey, batch_size: int) -> Sample:
-        """``batch_size`` slots drawn uniformly with replacement; weights are ones."""
+    def sample_uniform(self, state: ReplayState, key: chex.PRNGKey, batch_size: int | tuple[int, ...]) -> Sample:
+        """``batch_size`` slots drawn uniformly with replacement (a shape such as ``(K, B)``
+        draws ``K`` minibatches at once: leaves ``[K, B, ...]``); weights are ones."""
         self._check_nonempty(state)
-        indices = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
-        weights = jnp.where(state.size == 0, jnp.nan, jnp.ones((batch_size,), jnp.float32))
+        shape = (batch_size,) if isinstance(batch_size, int) else tuple(batch_size)
+        indices = jax.random.randint(key, shape, 0, jnp.maximum(state.size, 1))
+        weights = jnp.where(state.size == 0, jnp.nan, jnp.ones(shape, jnp.float32))
         return Sample(self._gather(state, indices), indices, weights)
 
     def probabilities(self, state: ReplayState, stream: int) -> jax.Array:

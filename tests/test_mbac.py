@@ -265,14 +265,15 @@ def test_bad_settings_name_the_field():
 
 
 def test_temperature_moves_towards_the_target_entropy():
-    agent = make_agent(Config(**TINY), 3, [-2.0], [2.0])
-    assert isinstance(agent, MBAC)
-    state = agent.init(jax.random.PRNGKey(0))
-    log_alpha = state.temperature.params["log_alpha"]
-    # Entropy -3 is below the target -1 (one action dimension): alpha must rise; entropy 3: fall.
-    for log_prob, direction in ((jnp.full((8,), 3.0), 1), (jnp.full((8,), -3.0), -1)):
-        g = jax.grad(lambda la: losses.sac_temperature_loss(la, log_prob, agent.target_entropy)[0])(log_alpha)
-        assert np.sign(-float(g)) == direction
+    # A 1-D tanh-Gaussian on [-2, 2] has entropy at most log 4: a target of +10 is above it (alpha
+    # must rise), one of -10 below it (alpha must fall), through MBAC's own update.
+    for target, direction in ((10.0, 1), (-10.0, -1)):
+        agent = make_agent(Config(**TINY, target_entropy=target), 3, [-2.0], [2.0])
+        assert isinstance(agent, MBAC) and agent.target_entropy == target
+        state, replay = _fill(agent)
+        new, _, _ = agent.update_once(state, replay, jax.random.PRNGKey(1))
+        change = float(new.temperature.params["log_alpha"] - state.temperature.params["log_alpha"])
+        assert np.sign(change) == direction, (target, change)
 
 
 def _fill(agent, n=64, seed=0):

@@ -461,6 +461,16 @@ def test_uniform_sampling_returns_filled_slots_with_their_data():
     np.testing.assert_array_equal(np.asarray(e.indices), idx)
 
 
+def test_uniform_sampling_of_several_minibatches_at_once():
+    state = filled_state(BUF, 7)
+    s = BUF.sample_uniform(state, jax.random.PRNGKey(3), (3, 5))  # 3 minibatches of 5 (ensemble members)
+    idx = np.asarray(s.indices)
+    assert idx.shape == (3, 5) and idx.max() < 7 and s.batch.obs.shape[:2] == (3, 5)
+    np.testing.assert_array_equal(np.asarray(s.batch.reward), np.asarray(state.data.reward)[idx])
+    np.testing.assert_array_equal(np.asarray(s.weights), np.ones((3, 5), np.float32))
+    assert len({tuple(row) for row in idx}) == 3  # each member its own draws
+
+
 def test_uniform_sampling_frequencies_are_uniform_over_filled_slots():
     state = filled_state(BUF, 7)
     idx = np.asarray(_many_indices_u(BUF, state, 0))

@@ -161,18 +161,9 @@ def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, ou
     for algo, a in runs.items():
         ups = ", ".join(f"{u:.0f}" for u in a["updates_per_second"] if u)
         lines.append(f"| {algo} | {a['wall_seconds'] / 60:.1f} min | {ups} | {a['seeds'][0]}-{a['seeds'][-1]} |")
-    lines += ["", "Produced by:", "", "```"]
-    for algo, a in runs.items():
-        lines += a["commands"]
-    lines += ["python benchmarks/standard/report.py", "```", ""]
-    # de-duplicate commands shared by several algorithms, keeping order
-    seen, unique = set(), []
-    for line in lines:
-        if line.startswith("python benchmarks/standard/run.py") and line in seen:
-            continue
-        seen.add(line)
-        unique.append(line)
-    return "\n".join(unique)
+    commands = dict.fromkeys(c for a in runs.values() for c in a["commands"])  # once each, in order
+    lines += ["", "Produced by:", "", "```", *commands, "python benchmarks/standard/report.py", "```", ""]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:

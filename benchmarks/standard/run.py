@@ -62,7 +62,7 @@ def build_config(task: str, algo: str, first: int, count: int, args):
     return Config.preset(task, **overrides)
 
 
-def run_group(run_dir: str, config, command: str) -> dict:
+def run_group(run_dir: str, task: str, config, command: str) -> dict:
     """Train one group of seeds (resuming its checkpoint) and write ``evals.json``."""
     from dmlac_jax import train
 
@@ -71,7 +71,7 @@ def run_group(run_dir: str, config, command: str) -> dict:
     result = train(config, checkpoint_dir=os.path.join(run_dir, "checkpoint"))
     wall = time.perf_counter() - t0
     payload = {
-        "task": os.path.basename(os.path.dirname(os.path.dirname(run_dir))),
+        "task": task,
         "algo": config.algo,
         "seeds": list(range(config.seed, config.seed + config.num_seeds)),
         "step": [int(s) for s in result.evaluations["step"]],
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise SystemExit(f"{run_dir} holds a run of another config; use --force or another --out-root")
             if args.force and os.path.isdir(run_dir):
                 shutil.rmtree(run_dir)
-            payload = run_group(run_dir, config, command)
+            payload = run_group(run_dir, args.task, config, command)
             finals = ", ".join(f"{r[-1]:.0f}" for r in payload["returns"])
             print(f"{run_dir}: {payload['wall_seconds']:.0f} s, final returns {finals}", flush=True)
     return 0

@@ -166,8 +166,7 @@ class MBAC(AgentBase):
 
     def _model_update(self, model: ModelState, replay_state: ReplayState, key: jax.Array):
         c, ensemble = self.config, self.model
-        indices = jax.random.randint(key, (c.ensemble_size, c.batch_size), 0, jnp.maximum(replay_state.size, 1))
-        b = jax.tree.map(lambda x: x[indices], replay_state.data)  # [K, B, ...], a minibatch per member
+        b = self.replay_buffer.sample_uniform(replay_state, key, (c.ensemble_size, c.batch_size)).batch  # [K, B, ...]
         targets = ensemble.targets(model.normalizer, b.obs, b.reward, b.next_obs)
         continues = 1.0 - b.terminated.astype(jnp.float32)
         member_apply = lambda p: ensemble.apply_members(p, model.normalizer, b.obs, b.action)  # noqa: E731

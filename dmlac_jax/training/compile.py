@@ -53,7 +53,10 @@ def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chun
     if key not in _COMPILED:
         if len(_COMPILED) >= _MAX_COMPILED:  # a sweep in one process keeps only recent programs
             _COMPILED.pop(next(iter(_COMPILED)))
-        run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,))
+        # Outputs on the seed sharding too: left to XLA, a zero-size leaf (uniform replay's
+        # priorities, [seeds, 0]) comes back replicated and would not fit the next call.
+        placement = {} if sharding is None else {"out_shardings": sharding}
+        run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,), **placement)
         t0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=replicated(sharding))
         with matmul_precision(parts.config):
             lowered = run.lower(signature, t0)

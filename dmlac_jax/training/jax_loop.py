@@ -73,9 +73,6 @@ def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str |
             n_valid = min(chunk, config.total_steps - t_done)
             recorder.record(log, n_valid, t_done + n_valid, new_states.learner.agent,
                             lambda: fetch(new_states))
-            # The program may hand a zero-size leaf (uniform replay's priorities, [seeds, 0]) back
-            # replicated; put it back on the seed sharding it was compiled for (a no-op otherwise).
-            states = new_states if sharding is None else jax.device_put(new_states, sharding)
-            t_done += n_valid
+            states, t_done = new_states, t_done + n_valid
     return recorder.result(states.learner, compile_seconds, run_seconds, spec.action_low, spec.action_high,
                            steps_run=t_done - t_resumed, devices=1 if sharding is None else sharding.mesh.size)
