@@ -18,7 +18,7 @@ import numpy as np
 ALGOS = ("dmlac", "ddpg", "sac", "mbac")
 MODEL_KINDS = ("gaussian", "deterministic")
 MODEL_MEMBERS = ("random", "mean")
-TERMINATIONS = ("learned", "none")
+TERMINATIONS = ("learned", "known", "none")
 POLICY_KINDS = ("gaussian", "deterministic")
 VALUE_KINDS = ("q", "v")
 CRITIC_TARGETS = ("min", "mean")
@@ -119,7 +119,8 @@ class Config:
     model_member: str = "random"  # per imagined step and sample: a "random" member, or the "mean"
     model_log_var_bounds: tuple[float, float] = (-10.0, 0.5)
     normalize: bool = True  # model inputs and targets (state changes, rewards) by running statistics
-    termination: str = "learned"  # "learned": a continuation model masks imagined steps; "none"
+    termination: str = "learned"  # "learned": a continuation model masks imagined steps; "known": the
+    # env's own rule (dmlac_jax.envs.termination.KNOWN_TERMINATIONS) does; "none": no masking
     policy_kind: str = "gaussian"  # "gaussian" (tanh-Gaussian, tuned temperature) or "deterministic"
     horizon: int = 5  # H of the pathwise actor objective (eq. 4.8 is H = 1)
     actor_lambda: float | None = None  # None: the H-step objective; a number: lam-weighted over 1..H
@@ -358,6 +359,12 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
              c.reset_every, "must be None or a positive integer (updates between resets)")
     for name in ("normalize", "layer_norm"):
         _require(isinstance(getattr(c, name), bool), name, getattr(c, name), "must be a bool")
+    if c.termination == "known":
+        from dmlac_jax.envs.termination import KNOWN_TERMINATIONS
+
+        _require(c.env in KNOWN_TERMINATIONS, "termination", c.termination,
+                 f"needs an env whose termination rule is known ({sorted(KNOWN_TERMINATIONS)}), not {c.env!r}; "
+                 "use 'learned', or 'none' for an env that never terminates")
     if c.algo != "mbac":
         _require(c.reset_every is None, "reset_every", c.reset_every, "applies to algo='mbac' only")
         return

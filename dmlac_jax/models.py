@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from dmlac_jax.envs.termination import known_termination
 from dmlac_jax.networks import DynamicsNet
 
 
@@ -91,7 +92,11 @@ class ModelEnsemble:
     ``normalize=False`` feeds raw states and fits raw changes and rewards (the statistics are still
     kept; actions are always scaled to [-1, 1]). ``member``: ``"random"`` (a random member per sample
     and step) or ``"mean"`` (the members' mixture: the mean of their means, their mean variance plus
-    the variance of their means, the mean of their continuation probabilities)."""
+    the variance of their means, the mean of their continuation probabilities).
+    ``termination_env``: the env whose known termination rule
+    (:func:`~dmlac_jax.envs.termination.known_termination`, on observations scaled by ``obs_scale``)
+    gives an imagined step's continuation ``1 - terminated(next_obs)``; None: the learned
+    continuation (``learned_termination``) or 1."""
 
     obs_dim: int
     action_low: tuple[float, ...]
@@ -105,6 +110,8 @@ class ModelEnsemble:
     normalize: bool = True
     member: str = "random"
     learned_termination: bool = True
+    termination_env: str | None = None
+    obs_scale: tuple[float, ...] | None = None
 
     @property
     def net(self) -> DynamicsNet:
@@ -160,7 +167,8 @@ class ModelEnsemble:
         """One imagined step for a batch ``obs [B, S]``, ``action [B, A]``:
         ``(next_obs [B, S], reward [B], continuation [B])``. A Gaussian member's prediction is a
         reparameterised sample ``mean + exp(log_var / 2) eps``, so gradients flow through it;
-        ``continuation`` is the predicted ``P(not terminated)`` (1 without learned termination)."""
+        ``continuation`` is the predicted ``P(not terminated)``, ``1 - terminated(next_obs)`` by a
+        known rule, or 1 (``termination="none"``)."""
         chex.assert_rank([obs, action], 2)
         k_member, k_noise = jax.random.split(key)
         if self.member == "mean":  # the members' mixture: its mean, variance and continuation
@@ -174,7 +182,11 @@ class ModelEnsemble:
             p_continue = jax.nn.sigmoid(logit)
         y = mean + jnp.exp(0.5 * log_var) * jax.random.normal(k_noise, mean.shape) if self.gaussian else mean
         next_obs, reward = self.decode(normalizer, obs, y)
-        continuation = p_continue if self.learned_termination else jnp.ones_like(p_continue)
+        if self.termination_env is not None:
+            terminated = known_termination(self.termination_env, self.obs_scale)(next_obs)
+            continuation = 1.0 - terminated.astype(next_obs.dtype)
+        else:
+            continuation = p_continue if self.learned_termination else jnp.ones_like(p_continue)
         return next_obs, reward, continuation
 
     def _random_members(self, params, normalizer, obs, action, key):

@@ -64,7 +64,8 @@ class MBAC(AgentBase):
         return ModelEnsemble(self.obs_dim, self.action_low, self.action_high, c.ensemble_size,
                              tuple(c.model_hidden), c.model_activation, c.layer_norm, c.model_kind == "gaussian",
                              tuple(c.model_log_var_bounds), c.normalize, c.model_member,
-                             c.termination == "learned")
+                             c.termination == "learned", c.env if c.termination == "known" else None,
+                             c.obs_scale)
 
     @property
     def networks(self) -> dict[str, nn.Module]:

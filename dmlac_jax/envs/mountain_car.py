@@ -55,7 +55,7 @@ class MountainCarContinuous(JaxEnv):
         position = jnp.clip(position + velocity, self.min_position, self.max_position)
         # Inelastic left wall: the car stops instead of pushing into it.
         velocity = jnp.where((position == self.min_position) & (velocity < 0), 0.0, velocity)
-        terminated = (position >= self.goal_position) & (velocity >= self.goal_velocity)
+        terminated = self.terminated(jnp.stack([position, velocity]))
         reward = jnp.where(terminated, 100.0, 0.0) - a**2 * 0.1
         new_state = MountainCarState(position.astype(jnp.float32), velocity.astype(jnp.float32))
         ts = TimeStep(
@@ -65,6 +65,10 @@ class MountainCarContinuous(JaxEnv):
             truncated=jnp.zeros((), jnp.bool_),
         )
         return new_state, ts
+
+    def terminated(self, obs: jax.Array) -> jax.Array:
+        """``[...]`` bool: the goal reached, from ``obs [..., 2]`` (position and velocity)."""
+        return (obs[..., 0] >= self.goal_position) & (obs[..., 1] >= self.goal_velocity)
 
     @staticmethod
     def _obs(state: MountainCarState) -> jax.Array:
