@@ -8,9 +8,9 @@ several CPU devices); the building blocks live in ``networks``, ``losses``, ``re
 
 from dmlac_jax.config import PRESETS, Config
 from dmlac_jax.devices import cpu_devices_for, use_cpu_devices
-from dmlac_jax.evaluation import evaluate, evaluate_policy
+from dmlac_jax.evaluation import episode_returns, evaluate, evaluate_policy
 from dmlac_jax.training import EnvironmentFailed, TrainingDiverged, TrainResult, load_result, train
 
 __all__ = ["Config", "EnvironmentFailed", "PRESETS", "TrainResult", "TrainingDiverged", "cpu_devices_for", "evaluate",
-           "evaluate_policy", "load_result", "train", "use_cpu_devices"]
+           "episode_returns", "evaluate_policy", "load_result", "train", "use_cpu_devices"]
 __version__ = "0.1.0"

@@ -16,7 +16,7 @@ from dmlac_jax.config import Config
 
 FILENAME = "checkpoint.msgpack"
 # Fields that may differ between the run that wrote a checkpoint and the one resuming it.
-_RESUMABLE_DIFFERENCES = {"progress", "chunk_size", "num_devices", "cpu_vector_width"}
+_RESUMABLE_DIFFERENCES = {"progress", "chunk_size", "num_devices", "cpu_vector_width", "log_dir"}
 
 
 def path(directory: str) -> str:
@@ -83,7 +83,7 @@ def read_header(directory: str) -> tuple[Config, int]:
 
 def config_differences(saved: Config, config: Config) -> list[str]:
     """Fields in which ``config`` differs from the checkpoint's ``saved`` one and that a resume
-    may not change (everything but progress display, chunking, device count and CPU vector width)."""
+    may not change (everything but progress display, chunking, device count, CPU vector width and TensorBoard directory)."""
     mine, theirs = config.to_dict(), saved.to_dict()
     return sorted(k for k in mine if mine[k] != theirs[k] and k not in _RESUMABLE_DIFFERENCES)
 

@@ -162,6 +162,8 @@ def _config_from_args(args) -> Config:
             overrides[field] = value
     if args.no_progress:
         overrides["progress"] = False
+    if args.tensorboard:
+        overrides["log_dir"] = args.tensorboard
     overrides.update(parse_overrides(args.set or []))  # --set wins over the convenience flags
     return build_config(args.preset, overrides)
 
@@ -232,6 +234,8 @@ def cmd_train(args) -> int:
           + f", seeds on {s['devices']} device(s)")
     print(f"run directory: {out}")
     print(f"figure: {paths['figure']}")
+    if config.log_dir:
+        print(f"TensorBoard logs: {config.log_dir} (tensorboard --logdir {config.log_dir})")
     return 0
 
 
@@ -290,12 +294,37 @@ def cmd_evaluate(args) -> int:
         raise ValueError(f"{checkpoint_dir!r} holds {step} of {config.total_steps} steps; "
                          "finish training first (rerun the train command)")
     result = load_result(checkpoint_dir)
-    means = evaluate(result, args.env_id, args.episodes, seed=args.eval_seed)
+    if args.video is None:
+        means = evaluate(result, args.env_id, args.episodes, seed=args.eval_seed)
+        videos = []
+    else:
+        means, videos = _evaluate_with_video(result, args)
     for i, m in enumerate(means):
         print(f"seed {i}: mean return {_fmt_num(m)} over {args.episodes} episode(s)")
+    for path in videos:
+        print(f"video: {path}")
     print(f"{args.env_id}: mean {_fmt_num(float(np.mean(means)))}  min {_fmt_num(float(np.min(means)))}  "
           f"max {_fmt_num(float(np.max(means)))}")
     return 0
+
+
+def _evaluate_with_video(result, args):
+    """:func:`evaluate` with videos: ``--video OUT.mp4`` for one seed, ``OUT-seed<i>.mp4`` for several."""
+    import shutil
+    import tempfile
+
+    from dmlac_jax.evaluation import evaluate, video_path
+
+    out = args.video
+    root, ext = os.path.splitext(out)
+    targets = [out] if result.config.num_seeds == 1 else [f"{root}-seed{i}{ext or '.mp4'}"
+                                                          for i in range(result.config.num_seeds)]
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=os.path.dirname(os.path.abspath(out))) as tmp:
+        means = evaluate(result, args.env_id, args.episodes, seed=args.eval_seed, video_dir=tmp)
+        for i, target in enumerate(targets):
+            shutil.move(video_path(tmp, i), target)
+    return means, targets
 
 
 _PRESET_KEYS = ("env", "total_steps", "batch_size", "discount", "n_step", "exploration", "warmup")
@@ -340,6 +369,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="override any Config field (repeatable); applied after the flags above")
     t.add_argument("--out", required=True, help="run directory to write")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--tensorboard", metavar="DIR", help="write TensorBoard logs, one run per seed, under DIR (log_dir)")
     t.add_argument("--no-resume", action="store_true", help="ignore a checkpoint in OUT/checkpoint")
     t.add_argument("--cpu-devices", default="auto", metavar="auto|N",
                    help="split a CPU backend into N XLA devices and shard the seeds over them "
@@ -361,6 +391,7 @@ def make_parser() -> argparse.ArgumentParser:
     e.add_argument("--env-id", required=True, help="Gymnasium id, e.g. Pendulum-v1")
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--eval-seed", type=int, default=10_000)
+    e.add_argument("--video", metavar="OUT.mp4", help="also render the episodes into OUT.mp4 (OUT-seed<i>.mp4 for several seeds)")
     e.set_defaults(func=cmd_evaluate)
 
     pr = sub.add_parser("presets", help="list the presets (thesis experiments, standard-protocol tasks)")

@@ -146,6 +146,7 @@ class Config:
     num_devices: int | None = None  # devices to shard seeds over (None: as many local devices as divide num_seeds)
     chunk_size: int = 250  # environment steps per jitted chunk (progress, checkpoints, NaN checks)
     progress: bool = True
+    log_dir: str | None = None  # TensorBoard logs (tensorboardX), one run per seed: <log_dir>/seed-<seed>
     # XLA:CPU's preferred vector width (bits) for the compiled training loop: 512 lets LLVM use
     # AVX-512 where the CPU has it (exp-heavy ELU kernels run faster; docs/PERFORMANCE.md), and is
     # capped at what the CPU supports; 0 keeps XLA's default (256). Ignored on GPU/TPU.
@@ -304,6 +305,8 @@ def validate(c: Config) -> None:
     _require(c.algo != "sac" or c.bounding == "invert", "bounding", c.bounding,
              "does not apply to SAC (its tanh-Gaussian policy bounds its actions itself); leave the default")
     _validate_mbac(c, is_int, is_num)
+    _require(c.log_dir is None or (isinstance(c.log_dir, str) and c.log_dir != ""), "log_dir", c.log_dir,
+             "must be None or a directory path")
     _require(c.warmup in WARMUPS, "warmup", c.warmup, f"must be one of {WARMUPS}")
     _require(c.num_devices is None or (is_int(c.num_devices) and c.num_devices >= 1), "num_devices",
              c.num_devices, "must be None or a positive integer")

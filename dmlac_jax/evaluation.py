@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import jax
@@ -12,28 +13,49 @@ import numpy as np
 from dmlac_jax.agents import make_agent
 from dmlac_jax.config import Config
 from dmlac_jax.envs import GymnasiumEnv
+from dmlac_jax.video import VideoWriter
 
 
-def evaluate(result, env_id: str, episodes: int = 10, *, seed: int = 10_000) -> np.ndarray:
+def evaluate(result, env_id: str, episodes: int = 10, *, seed: int = 10_000,
+             video_dir: str | None = None) -> np.ndarray:
     """Per-seed mean return ``[num_seeds]`` of the deterministic (greedy, clipped) policy over
     ``episodes`` episodes of the Gymnasium environment ``env_id`` with its standard time limit.
 
-    The run's observation scaling and fixed Reacher target are applied as in training.
+    The run's observation scaling and fixed Reacher target are applied as in training. With
+    ``video_dir``, seed ``i``'s episodes are also rendered (``rgb_array``) into
+    ``<video_dir>/seed-<i>.mp4``: the frame after every reset and after every step.
     """
     return evaluate_policy(result.config, result.agent, result.obs_dim, result.action_low, env_id,
-                           episodes, seed=seed)
+                           episodes, seed=seed, video_dir=video_dir)
 
 
 def evaluate_policy(config: Config, agent_states: Any, obs_dim: int, action_low: np.ndarray,
-                    env_id: str, episodes: int = 10, *, seed: int = 10_000) -> np.ndarray:
-    """:func:`evaluate` for seed-batched agent states (leaves ``[num_seeds, ...]``): every seed's
-    Gymnasium env (seeded ``seed + i``) steps in lockstep, one vmapped policy call per step."""
+                    env_id: str, episodes: int = 10, *, seed: int = 10_000,
+                    video_dir: str | None = None) -> np.ndarray:
+    """:func:`evaluate` for seed-batched agent states (leaves ``[num_seeds, ...]``): the mean over
+    episodes of :func:`episode_returns`."""
+    return episode_returns(config, agent_states, obs_dim, action_low, env_id, episodes, seed=seed,
+                           video_dir=video_dir).mean(axis=1)
+
+
+def video_path(video_dir: str, seed_index: int) -> str:
+    """Where :func:`evaluate` writes seed ``seed_index``'s video."""
+    return os.path.join(video_dir, f"seed-{seed_index}.mp4")
+
+
+def episode_returns(config: Config, agent_states: Any, obs_dim: int, action_low: np.ndarray,
+                    env_id: str, episodes: int = 10, *, seed: int = 10_000,
+                    video_dir: str | None = None) -> np.ndarray:
+    """``[num_seeds, episodes]`` returns of the deterministic policy of every seed of
+    ``agent_states`` (leaves ``[num_seeds, ...]``): every seed's Gymnasium env (seeded
+    ``seed + i``) steps in lockstep, one vmapped policy call per step (videos: :func:`evaluate`)."""
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     num_seeds = jax.tree.leaves(agent_states)[0].shape[0]
     target = config.reacher_target if "Reacher" in env_id else None
     envs = [GymnasiumEnv(env_id, seed=seed + i, time_limit="standard", obs_scale=config.obs_scale,
-                         reacher_target=target) for i in range(num_seeds)]
+                         reacher_target=target, render=video_dir is not None) for i in range(num_seeds)]
+    videos: list[VideoWriter] = []
     try:
         spec = envs[0].spec
         if spec.obs_dim != obs_dim:
@@ -47,6 +69,12 @@ def evaluate_policy(config: Config, agent_states: Any, obs_dim: int, action_low:
         returns = [[] for _ in range(num_seeds)]
         running = np.zeros(num_seeds)
         obs = np.stack([env.reset() for env in envs])
+        if video_dir is not None:
+            fps = envs[0].env.metadata.get("render_fps", 30)
+            videos = [VideoWriter(video_path(video_dir, i), fps) for i in range(num_seeds)]
+        record = (lambda i: videos[i].append(envs[i].render())) if videos else (lambda i: None)
+        for i in range(num_seeds):
+            record(i)
         while min(len(r) for r in returns) < episodes:
             actions = np.asarray(act(agent_states, obs))
             for i, env in enumerate(envs):
@@ -55,11 +83,16 @@ def evaluate_policy(config: Config, agent_states: Any, obs_dim: int, action_low:
                 ts = env.step(actions[i])
                 running[i] += float(ts.reward)
                 obs[i] = ts.obs
+                record(i)
                 if ts.terminated or ts.truncated:
                     returns[i].append(running[i])
                     running[i] = 0.0
-                    obs[i] = env.reset()
-        return np.array([np.mean(r) for r in returns])
+                    if len(returns[i]) < episodes:
+                        obs[i] = env.reset()
+                        record(i)
+        return np.array(returns)
     finally:
+        for video in videos:
+            video.close()
         for env in envs:
             env.close()

@@ -197,3 +197,27 @@ def test_evaluate_finished_run(run_dir, capsys):
     assert [line.split(":")[0] for line in lines] == [f"seed {i}" for i in range(SEEDS)] + ["Pendulum-v1"]
     means = [float(line.split("mean return ")[1].split()[0]) for line in lines[:SEEDS]]
     assert all(-3300 < m <= 0 for m in means)  # 200 steps of pendulum cost, each in [-16.3, 0]
+
+
+def test_evaluate_writes_a_video_of_every_seed_that_shows_motion(run_dir, tmp_path, capsys):
+    imageio = pytest.importorskip("imageio.v2")
+    pytest.importorskip("imageio_ffmpeg")
+    out = str(tmp_path / "videos" / "pendulum.mp4")
+    assert main(["evaluate", run_dir, "--env-id", "Pendulum-v1", "--episodes", "2", "--video", out]) == 0
+    printed = capsys.readouterr().out
+    plain_means = [float(line.split("mean return ")[1].split()[0]) for line in printed.splitlines()[:SEEDS]]
+    for i in range(SEEDS):
+        path = str(tmp_path / "videos" / f"pendulum-seed{i}.mp4")
+        assert f"video: {path}" in printed
+        reader = imageio.get_reader(path)
+        frames = [np.asarray(f) for f in reader]
+        reader.close()
+        assert len(frames) == 2 * 201  # each episode: its first frame, then one per step of 200
+        assert frames[0].ndim == 3 and frames[0].shape[2] == 3
+        # The pendulum moves: frames a second apart differ, and so do the two episodes' starts.
+        assert np.abs(frames[0].astype(int) - frames[30].astype(int)).mean() > 0.1
+        assert np.abs(frames[0].astype(int) - frames[201].astype(int)).mean() > 0.1
+    # Rendering changes nothing about the returns.
+    assert main(["evaluate", run_dir, "--env-id", "Pendulum-v1", "--episodes", "2"]) == 0
+    again = [float(line.split("mean return ")[1].split()[0]) for line in capsys.readouterr().out.splitlines()[:SEEDS]]
+    assert again == plain_means

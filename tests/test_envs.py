@@ -454,3 +454,19 @@ def test_gymnasium_episodic_pendulum_option():
     assert env._episodic is not None and env._episodic.t == 150
     env.reset()
     assert env._episodic.t == 0
+
+
+def test_a_machine_that_cannot_render_gets_one_clear_error(monkeypatch):
+    env = GymnasiumEnv("Pendulum-v1", render=True, time_limit="standard")
+    env.reset()
+    assert env.render().shape == (500, 500, 3)  # classic control renders in software
+
+    def no_gl():
+        raise OSError("no OpenGL context")
+
+    monkeypatch.setattr(env.env, "render", no_gl)
+    with pytest.raises(RuntimeError, match="Pendulum-v1 cannot render on this machine .*no OpenGL context.*MUJOCO_GL"):
+        env.render()
+    with pytest.raises(ValueError, match="render=True"):
+        GymnasiumEnv("Pendulum-v1").render()
+    env.close()

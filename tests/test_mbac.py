@@ -89,16 +89,17 @@ def test_ensemble_members_are_independent():
         return (losses.gaussian_nll(mean[i], log_var[i], targets[i]).mean()
                 + losses.binary_cross_entropy(logit[i], continues[i]).mean())
 
-    grad_1 = jax.grad(own_loss)(params, 1)
+    own_grad = jax.jit(jax.grad(own_loss))  # member index traced: one compile for every member
+    grad_1 = own_grad(params, 1)
     for leaf in jax.tree.leaves(grad_1):  # member 1's loss reaches member 1's parameters only
         assert all(float(jnp.abs(leaf[k]).sum()) == 0 for k in (0, 2, 3))
         assert float(jnp.abs(leaf[1]).sum()) > 0
     # The ensemble loss is the sum of the members' own losses, so its gradient for member k is
     # member k's own gradient.
-    total = jax.grad(lambda p: losses.model_ensemble_loss(p, targets, continues, member_apply=member_apply,
-                                                          gaussian=True, learned_termination=True)[0])(params)
+    total = jax.jit(jax.grad(lambda p: losses.model_ensemble_loss(
+        p, targets, continues, member_apply=member_apply, gaussian=True, learned_termination=True)[0]))(params)
     for k in range(4):
-        own = jax.grad(own_loss)(params, k)
+        own = own_grad(params, k)
         for a, b in zip(jax.tree.leaves(total), jax.tree.leaves(own)):
             np.testing.assert_allclose(a[k], b[k], rtol=1e-4, atol=1e-6)
     # Distinct members: different predictions for the same input.
@@ -114,9 +115,10 @@ def test_random_member_step_gives_each_sample_one_whole_member():
     b = 10  # not a multiple of the 4 members: padded
     obs = jax.random.normal(jax.random.PRNGKey(1), (b, 3))
     act = jax.random.uniform(jax.random.PRNGKey(2), (b, 1), minval=-2, maxval=2)
-    nxt, r, cont = ens.step(params, norm, obs, act, jax.random.PRNGKey(5))
+    step = jax.jit(ens.step)
+    nxt, r, cont = step(params, norm, obs, act, jax.random.PRNGKey(5))
     tiled = lambda x: jnp.broadcast_to(x, (4,) + x.shape)  # noqa: E731
-    mean, _, logit = ens.apply_members(params, norm, tiled(obs), tiled(act))
+    mean, _, logit = jax.jit(ens.apply_members)(params, norm, tiled(obs), tiled(act))
     every_obs, every_r = ens.decode(norm, tiled(obs), mean)  # [4, b, 3], [4, b]
     chosen = []
     for i in range(b):
@@ -127,7 +129,7 @@ def test_random_member_step_gives_each_sample_one_whole_member():
         chosen.append(match[0])
     assert len(set(chosen)) > 1  # not one member for the whole batch
     # The assignment is drawn from the key: some key moves sample 0 to another member.
-    others = {int(np.argmin([np.abs(every_obs[k, 0] - ens.step(params, norm, obs, act, jax.random.PRNGKey(s))[0][0]).sum()
+    others = {int(np.argmin([np.abs(every_obs[k, 0] - step(params, norm, obs, act, jax.random.PRNGKey(s))[0][0]).sum()
                              for k in range(4)])) for s in range(6, 14)}
     assert len(others | {chosen[0]}) > 1
     # A batch smaller than the padding (2 samples, 4 members) still steps.
@@ -265,15 +267,25 @@ def test_bad_settings_name_the_field():
 
 
 def test_temperature_moves_towards_the_target_entropy():
-    # A 1-D tanh-Gaussian on [-2, 2] has entropy at most log 4: a target of +10 is above it (alpha
-    # must rise), one of -10 below it (alpha must fall), through MBAC's own update.
-    for target, direction in ((10.0, 1), (-10.0, -1)):
-        agent = make_agent(Config(**TINY, target_entropy=target), 3, [-2.0], [2.0])
-        assert isinstance(agent, MBAC) and agent.target_entropy == target
-        state, replay = _fill(agent)
-        new, _, _ = agent.update_once(state, replay, jax.random.PRNGKey(1))
+    # One agent (target entropy -A = -1), two policies: log_std 0 (entropy near its maximum, about
+    # log 4 on [-2, 2], above the target: alpha must fall) and log_std at its lower bound (entropy
+    # far below: alpha must rise), through MBAC's own update, compiled once.
+    agent = make_agent(Config(**TINY), 3, [-2.0], [2.0])
+    assert isinstance(agent, MBAC) and agent.target_entropy == -1.0
+    state, replay = _fill(agent)
+    update = jax.jit(agent.update_once)
+    lo, hi = agent.config.log_std_bounds
+    for log_std, direction in ((0.0, -1), (lo, 1)):
+        raw = np.arctanh(np.clip(2 * (log_std - lo) / (hi - lo) - 1, -1 + 1e-6, 1 - 1e-6))
+        params = jax.tree.map(lambda x: x, state.policy.params)
+        out = params["params"]["mlp"][f"Dense_{len(TINY['policy_hidden'])}"]
+        out["kernel"] = out["kernel"].at[:, 1].set(0.0)  # the output's second half is log_std's raw value
+        out["bias"] = out["bias"].at[1].set(raw)
+        start = state.replace(policy=state.policy.replace(params=params))
+        new, _, metrics = update(start, replay, jax.random.PRNGKey(1))
+        assert np.sign(float(metrics["entropy"]) - agent.target_entropy) == -direction, float(metrics["entropy"])
         change = float(new.temperature.params["log_alpha"] - state.temperature.params["log_alpha"])
-        assert np.sign(change) == direction, (target, change)
+        assert np.sign(change) == direction, (log_std, change)
 
 
 def _fill(agent, n=64, seed=0):
@@ -281,13 +293,13 @@ def _fill(agent, n=64, seed=0):
     state = agent.init(jax.random.PRNGKey(seed))
     buf = agent.replay_buffer
     replay = buf.init(Transition(jnp.zeros(3), jnp.zeros(1), jnp.zeros(()), jnp.zeros(3), jnp.zeros((), bool)))
+    store = jax.jit(lambda st, rp, tr: (agent.observe(st, tr), buf.add(rp, tr)))  # one compile, n calls
     for _ in range(n):
         s = rng.normal(size=3).astype(np.float32)
         a = rng.uniform(-2, 2, size=1).astype(np.float32)
         tr = Transition(jnp.asarray(s), jnp.asarray(a), jnp.float32(-np.sum(s ** 2)), jnp.asarray(s * 0.9 + a[0] * 0.1),
                         jnp.bool_(False))
-        state = agent.observe(state, tr)
-        replay = buf.add(replay, tr)
+        state, replay = store(state, replay, tr)
     return state, replay
 
 

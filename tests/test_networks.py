@@ -196,12 +196,12 @@ def test_dense_layers_use_dense_product_and_match_plain_autodiff():
     # a new function each time: make_jaxpr caches traces by function
     primitives = lambda: [e.primitive.name for e in jax.make_jaxpr(lambda p: loss(p))(one).jaxpr.eqns]  # noqa: E731
     assert primitives().count("custom_vjp_call") == 4  # state and action embeddings, hidden, output
-    grads = jax.vmap(jax.grad(loss))(params)
+    grads = jax.jit(jax.vmap(jax.grad(loss)))(params)  # jitted: one compile, not one per eager op
     original = networks.dense_dot_general
     try:
         networks.dense_dot_general = jax.lax.dot_general  # what nn.Dense uses by default
         assert "custom_vjp_call" not in primitives()
-        plain = jax.vmap(jax.grad(loss))(params)
+        plain = jax.jit(jax.vmap(jax.grad(loss)))(params)  # a new function: traced afresh
     finally:
         networks.dense_dot_general = original
     for g, p in zip(jax.tree.leaves(grads), jax.tree.leaves(plain)):
@@ -209,10 +209,10 @@ def test_dense_layers_use_dense_product_and_match_plain_autodiff():
     # d/dx of (d/dW of sum(elu(x W)))
     w = jnp.asarray(np.random.default_rng(5).normal(size=(S, 4)), jnp.float32)
     f = lambda x, w: jnp.sum(networks.elu(networks.dense_product(x, w)))  # noqa: E731
-    g_of_g = jax.grad(lambda x: jnp.sum(jax.grad(f, argnums=1)(x, w) ** 2))(jnp.asarray(s))
+    g_of_g = jax.jit(jax.grad(lambda x: jnp.sum(jax.grad(f, argnums=1)(x, w) ** 2)))(jnp.asarray(s))
     h = lambda x, w: jnp.sum(networks.elu(x @ w))  # noqa: E731
-    np.testing.assert_allclose(g_of_g, jax.grad(lambda x: jnp.sum(jax.grad(h, argnums=1)(x, w) ** 2))(jnp.asarray(s)),
-                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(g_of_g, jax.jit(jax.grad(lambda x: jnp.sum(jax.grad(h, argnums=1)(x, w) ** 2)))(
+        jnp.asarray(s)), rtol=1e-5, atol=1e-5)
 
 
 def test_dense_dot_general_rejects_other_products():

@@ -77,6 +77,7 @@ def test_python_blocks_run(short_presets):
     result = namespace["result"]
     assert result.config.eval_every == 1000 and result.rewards.shape == (5, SHORT["total_steps"])
     assert namespace["phase2"].config.reacher_target == (-0.159, 0.069)
+    assert os.listdir(short_presets / "runs" / "tb" / "seed-4") and os.path.isfile(short_presets / "runs" / "videos" / "seed-4.mp4")
 
 
 @pytest.mark.slow
@@ -95,6 +96,8 @@ def test_bash_blocks_run(short_presets, capsys):
     assert ran >= 6 and "final cumulative reward per seed" in out
     assert os.path.isfile(short_presets / "runs" / "quickstart" / "cumulative_reward.png")
     assert os.path.isfile(short_presets / "pendulum.png")
+    assert os.path.isfile(short_presets / "runs" / "pendulum-v1-seed1.mp4")
+    assert os.listdir(short_presets / "runs" / "tb" / "seed-1")
 
 
 def _run_in_fresh_process(code: str, cwd) -> None:

@@ -24,7 +24,7 @@ def _load(name):  # by path, under its own name: benchmarks/thesis has scripts o
     return module
 
 
-report, standard_run = _load("report"), _load("run")
+report, standard_run, spread = _load("report"), _load("run"), _load("spread")
 
 
 @pytest.mark.parametrize("name", ["pendulum-v1", "mountaincar-v0", "reacher-v5", "halfcheetah-v5"])
@@ -89,3 +89,18 @@ def test_tiny_run_writes_evaluations_and_resumes_as_finished(tmp_path, capsys):
     assert g["step"] == [20, 40] and np.asarray(g["returns"]).shape == (2, 2) and g["seeds"] == [0, 1]
     assert standard_run.main(args) == 0
     assert "finished, skipped" in capsys.readouterr().out
+
+
+def test_spread_draws_protocol_evaluations_and_takes_the_iqm_over_seeds():
+    rng = np.random.default_rng(0)
+    # Policies whose every episode returns the same: every drawn evaluation is the same IQM, that
+    # of the per-seed returns (scipy's 25 % trimmed mean over 8 seeds).
+    fixed = np.repeat(np.arange(8.0)[:, None] * -10.0, 50, axis=1)
+    iqms = spread.protocol_iqms(fixed, 10, 30)
+    np.testing.assert_allclose(iqms, stats.trim_mean(fixed[:, 0], 0.25))
+    # Episode returns spread with sd 40: one evaluation's seed means have sd 40 / sqrt(10), and the
+    # IQM of 8 such means has about that over sqrt(4) (the 4 middle seeds), centred on the mean.
+    noisy = -150.0 + 40.0 * rng.standard_normal((8, 2000))
+    iqms = spread.protocol_iqms(noisy, 10, 3000)
+    assert abs(iqms.mean() + 150.0) < 0.5
+    assert 40 / np.sqrt(10) / np.sqrt(8) < iqms.std() < 40 / np.sqrt(10) / np.sqrt(3)

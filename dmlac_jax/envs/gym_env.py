@@ -35,6 +35,7 @@ class GymnasiumEnv:
     episodic_pendulum: apply the `EpisodicPendulum` termination rule (defaults
     window=100, threshold=-0.1, min_steps=100) on the host.
     reacher_target: (x, y) to pin a Reacher env's goal after every reset.
+    render: build the env with ``render_mode="rgb_array"`` for :meth:`render`.
     """
 
     def __init__(
@@ -45,6 +46,7 @@ class GymnasiumEnv:
         obs_scale: Sequence[float] | None = None,
         episodic_pendulum: bool = False,
         reacher_target: Sequence[float] | None = None,
+        render: bool = False,
     ) -> None:
         import gymnasium
 
@@ -55,6 +57,8 @@ class GymnasiumEnv:
             registered = gymnasium.spec(env_id)
             # max_episode_steps=-1 tells gymnasium.make to skip the TimeLimit wrapper.
             kwargs: dict[str, Any] = {"max_episode_steps": -1} if time_limit == "none" else {}
+            if render:
+                kwargs["render_mode"] = "rgb_array"
             env = gymnasium.make(env_id, **kwargs)
             if "mujoco" in sys.modules:  # MuJoCo warnings to the console only, no MUJOCO_LOG.TXT in the cwd
                 no_mujoco_log_file()
@@ -101,6 +105,19 @@ class GymnasiumEnv:
                     "which have target_x/target_y joints"
                 ) from e
             self._target = target
+
+    def render(self) -> np.ndarray:
+        """The current frame ``[H, W, 3]`` uint8 (the env was built with ``render=True``); a
+        ``RuntimeError`` that says why where this machine cannot render the env."""
+        if self.env.render_mode != "rgb_array":
+            raise ValueError(f"{self.env_id}: built without render=True, so it has no frames")
+        try:
+            frame = self.env.render()
+        except Exception as e:  # noqa: BLE001 — no display / GL context: one clear line
+            raise RuntimeError(
+                f"{self.env_id} cannot render on this machine ({type(e).__name__}: {e}); MuJoCo envs render "
+                "offscreen with MUJOCO_GL=egl (a GPU driver) or MUJOCO_GL=osmesa (software)") from e
+        return np.asarray(frame, np.uint8)
 
     def _validate(self, env: Any) -> None:
         from gymnasium import spaces

@@ -1,5 +1,5 @@
 """Host-side bookkeeping between chunks, shared by both loops: the logs so far, the progress bar,
-due evaluations, checkpoints, the stop on a faulty environment or a diverged learner, and the
+due evaluations, checkpoints, TensorBoard logs, the stop on a faulty environment or a diverged learner, and the
 assembly of the :class:`~dmlac_jax.training.state.TrainResult`."""
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from dmlac_jax.evaluation import evaluate_policy
 from dmlac_jax.training.setup import Components
 from dmlac_jax.training.sharding import fetch
 from dmlac_jax.training.state import EnvironmentFailed, Learner, StepLog, TrainingDiverged, TrainResult
+from dmlac_jax.training.tensorboard import TensorBoardLog
 
 EVAL_SEED_BASE = 10_000  # the evaluation after step t seeds its episodes from EVAL_SEED_BASE + t
 
@@ -34,6 +35,8 @@ class Recorder:
         self.checkpoint_dir = checkpoint_dir
         self.chunks: list[dict[str, np.ndarray]] = [saved_logs] if saved_logs else []
         self.bar = _progress_bar(self.config, start_step)
+        self.tensorboard = (TensorBoardLog(self.config) if self.config.log_dir and jax.process_index() == 0
+                            else None)
 
     def __enter__(self) -> "Recorder":
         return self
@@ -41,6 +44,8 @@ class Recorder:
     def __exit__(self, *exc) -> None:
         if self.bar is not None:
             self.bar.close()
+        if self.tensorboard is not None:
+            self.tensorboard.close()
 
     def logs(self) -> dict[str, np.ndarray]:
         """Every log so far, ``[num_seeds, steps]`` each."""
@@ -65,12 +70,16 @@ class Recorder:
         if config.eval_every:
             log["eval_return"] = self._evaluation_column(log, t_end, agent_states)
         self.chunks.append(log)
+        if self.tensorboard is not None:
+            self.tensorboard.write(log, t_start)
         if self.checkpoint_dir is not None:
             state = snapshot()
             if jax.process_index() == 0:
                 ckpt.save(self.checkpoint_dir, config, state, t_end, self.logs())
         if self.bar is not None:
             self.bar.update(n_valid)
+        if self.tensorboard is not None:
+            self.tensorboard.restart_clock()
 
     def _evaluation_column(self, log: dict[str, np.ndarray], t_end: int, agent_states: Any) -> np.ndarray:
         """``[num_seeds, chunk]``: NaN, except at the chunk's last step when ``t_end`` is a multiple
