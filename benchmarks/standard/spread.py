@@ -5,17 +5,18 @@ their IQM.
 
 Usage::
 
-    python benchmarks/standard/spread.py TASK [--episodes 300] [--protocol-episodes 10]
+    python benchmarks/standard/spread.py TASK [--algos mbac,sac] [--episodes 300] [--protocol-episodes 10]
                                          [--target -155] [--reps 2000] [--out-root docs/standard]
 
-For every algorithm of ``TASK`` with finished groups under ``--out-root`` (``run.py``), each seed's
+For every algorithm (``--algos``, default all) of ``TASK`` with finished groups under ``--out-root`` (``run.py``), each seed's
 final (checkpointed) deterministic policy plays ``--episodes`` episodes of the task's Gymnasium env
 (env seeds 900,000 + i, disjoint from the protocol's). Each seed's returns stand for its policy's
 return distribution over start states: drawing ``--protocol-episodes`` of them per seed, as one
 evaluation of the protocol does, and taking rliable's IQM over the seeds, ``--reps`` times, gives
 the IQM's spread that comes from the evaluation's start states alone, with the policies fixed;
 with ``--target``, the probability that one evaluation reaches it and that every evaluation of the
-protocol (from its target step on) does. Prints a table and writes ``<task>/spread.json``.
+protocol (from its target step on) does. Prints a line per algorithm and writes (or updates)
+``<task>/spread.json``.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ def protocol_iqms(returns: np.ndarray, protocol_episodes: int, reps: int, seed: 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("task")
+    ap.add_argument("--algos", default=None, help="comma-separated (default: every algorithm run)")
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--protocol-episodes", type=int, default=10)
     ap.add_argument("--target", type=float, default=None)
@@ -79,7 +81,8 @@ def main(argv=None) -> int:
     sys.path.insert(0, _ROOT)
 
     task_dir = os.path.join(args.out_root, args.task)
-    algos = sorted(os.path.basename(p) for p in glob.glob(os.path.join(task_dir, "*")) if os.path.isdir(p))
+    algos = (args.algos.split(",") if args.algos else
+             sorted(os.path.basename(p) for p in glob.glob(os.path.join(task_dir, "*")) if os.path.isdir(p)))
     summary = {"task": args.task, "episodes": args.episodes, "protocol_episodes": args.protocol_episodes,
                "target": args.target, "env_seed": SPREAD_SEED, "algos": {}}
     evaluations = None
@@ -104,7 +107,14 @@ def main(argv=None) -> int:
         if args.target is not None:
             line += f"; P(IQM >= {args.target:g}) {p:.2f} at one evaluation"
         print(line, flush=True)
-    with open(os.path.join(task_dir, "spread.json"), "w") as f:
+    path = os.path.join(task_dir, "spread.json")
+    if os.path.isfile(path):  # keep the algorithms this call did not measure
+        with open(path) as f:
+            earlier = json.load(f)
+        same = all(earlier.get(k) == summary[k] for k in ("episodes", "protocol_episodes", "target", "env_seed"))
+        if same:
+            summary["algos"] = {**earlier.get("algos", {}), **summary["algos"]}
+    with open(path, "w") as f:
         json.dump(summary, f, indent=1)
     return 0
 
