@@ -65,6 +65,7 @@ def test_flops_hand_count_and_hlo_trip_counts():
     assert flops.xla_cost_flops(compiled) < hs["dot_flops"]
 
 
+@pytest.mark.slow
 def test_hlo_matmuls_recover_the_analytic_products_and_time_mbac(tmp_path, capsys):
     """The products read off a compiled DDPG update's HLO (what the mbac roofline uses) carry the
     analytic count's FLOPs; a tiny mbac run's fraction is its products' same-shapes time over the
