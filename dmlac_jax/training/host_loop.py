@@ -1,6 +1,7 @@
 """The Gymnasium path of :func:`~dmlac_jax.train`: environments step on the host, and the same
 jitted, seed-vmapped agent functions as the pure-JAX loop (``act_step``, ``learn_step``) run on
-the device, two calls per environment step."""
+the device: one fused call per environment step (learn from it, act for the next), and an
+extra act call after every chunk end."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from dmlac_jax.training.recorder import Recorder, nonfinite_env_message
 from dmlac_jax.training.setup import (
     build_gym_env, check_eval_env, init_learner, learner_keys, make_components, validate_env_spec)
 from dmlac_jax.training.state import EnvironmentFailed, TrainResult
-from dmlac_jax.training.step import act_step, learn_step
+from dmlac_jax.training.step import act_step, learn_then_act
 
 
 def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
@@ -60,9 +61,11 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
         learners = learners.replace(explore=jax.vmap(parts.exploration.reset, in_axes=(0, None))(
             learners.explore, jnp.bool_(True)))
 
-    # Donated: act_step returns the whole learner, which must not be copied at every step.
+    # Donated: both return the whole learner, which must not be copied at every step. Between
+    # chunk ends one fused call per step learns from the step and picks the next action.
     act = jax.jit(jax.vmap(partial(act_step, parts), in_axes=(0, 0, None)), donate_argnums=(0,))
-    learn = jax.jit(jax.vmap(partial(learn_step, parts), in_axes=(0, 0, 0, None)), donate_argnums=(0,))
+    learn_act = jax.jit(jax.vmap(partial(learn_then_act, parts), in_axes=(0, 0, 0, 0, None)),
+                        donate_argnums=(0,))
 
     obs = np.stack([_checked(config, 0, i, env.reset) for i, env in enumerate(envs)])
     episode_return = np.zeros(config.num_seeds)
@@ -74,17 +77,20 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
                          np.zeros(config.num_seeds, np.float32), obs, np.zeros(config.num_seeds, bool))
     with matmul_precision(config):
         act_lowered = act.lower(learners, obs, jnp.int32(0))
-        learn_lowered = learn.lower(learners, example, np.zeros(config.num_seeds, bool), jnp.int32(0))
+        learn_act_lowered = learn_act.lower(learners, example, np.zeros(config.num_seeds, bool), obs,
+                                            jnp.int32(0))
     act_c = act_lowered.compile(compiler_options=options)
-    learn_c = learn_lowered.compile(compiler_options=options)
+    learn_act_c = learn_act_lowered.compile(compiler_options=options)
     compile_seconds = init_seconds + time.perf_counter() - t_compile
 
     run_seconds, chunk_start = 0.0, t_done
     pending: list = []
+    actions = None  # the next step's actions, when the last call picked them
     t_start = time.perf_counter()
     with Recorder(parts, checkpoint_dir, t_done, saved_logs) as recorder:
         for t in range(t_done, config.total_steps):
-            actions, learners = act_c(learners, obs, jnp.int32(t))
+            if actions is None:
+                actions, learners = act_c(learners, obs, jnp.int32(t))
             actions = np.asarray(actions)
             steps = [_checked(config, t, i, lambda: env.step(a)) for i, (env, a) in enumerate(zip(envs, actions))]
             next_obs = np.stack([s.obs for s in steps]).astype(np.float32)
@@ -94,7 +100,19 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
             _check_finite_step(config, t, obs, actions, next_obs, reward)
             done = terminated | truncated
             transition = Transition(obs, actions, reward, next_obs, terminated)
-            learners, updated, metrics = learn_c(learners, transition, done, jnp.int32(t))
+            obs = next_obs.copy()
+            for i in np.flatnonzero(done):
+                obs[i] = _checked(config, t, i, envs[i].reset)
+
+            learners, updated, metrics, actions, (explore, key) = learn_act_c(
+                learners, transition, done, obs, jnp.int32(t))
+            last = t + 1 == config.total_steps
+            due = (t + 1) % config.eval_every == 0 if config.eval_every else False
+            chunk_end = (t + 1 - chunk_start) == config.chunk_size or last or due
+            if chunk_end:  # the checkpoint holds the learner after learning; the next step acts anew
+                actions = None
+            else:
+                learners = learners.replace(explore=explore, key=key)
 
             episode_return += reward
             episode_length += 1
@@ -104,13 +122,8 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
                             **{f"metric/{k}": v for k, v in metrics.items()}})
             episode_return[done] = 0.0
             episode_length[done] = 0
-            obs = next_obs.copy()
-            for i in np.flatnonzero(done):
-                obs[i] = _checked(config, t, i, envs[i].reset)
 
-            last = t + 1 == config.total_steps
-            due = (t + 1) % config.eval_every == 0 if config.eval_every else False
-            if (t + 1 - chunk_start) == config.chunk_size or last or due:
+            if chunk_end:
                 chunk = {k: np.stack([np.asarray(p[k]) for p in pending], axis=1) for k in pending[0]}
                 run_seconds += time.perf_counter() - t_start
                 recorder.record(chunk, t + 1 - chunk_start, t + 1, learners.agent,

@@ -4,8 +4,9 @@
         -> U fused updates (once t >= learning_starts) -> log
 
 :func:`act_step` and :func:`learn_step` are what both loops call (the Gymnasium path steps its
-environment on the host in between); :func:`env_step` chains them around a pure-JAX
-environment and :func:`run_chunk` scans it over a chunk of steps, ``vmap``-ed over seeds."""
+environment on the host in between, calling them fused as :func:`learn_then_act`);
+:func:`env_step` chains them around a pure-JAX environment and :func:`run_chunk` scans it over a
+chunk of steps, ``vmap``-ed over seeds."""
 
 from __future__ import annotations
 
@@ -92,6 +93,18 @@ def learn_step(parts: Components, learner: Learner, transition: Transition, done
     agent_state, replay, metrics = jax.lax.cond(updated, run_updates, skip, (agent_state, replay, k_update))
     explore = parts.exploration.reset(learner.explore, done)
     return learner.replace(agent=agent_state, replay=replay, explore=explore, key=key), updated, metrics
+
+
+def learn_then_act(parts: Components, learner: Learner, transition: Transition, done: jax.Array,
+                   next_obs: jax.Array, t: jax.Array):
+    """:func:`learn_step` at step ``t``, then :func:`act_step` for ``next_obs`` at step ``t + 1``:
+    one call per environment step on the host loop. Returns ``(learner, updated, metrics,
+    action, (explore, key))``: ``learner`` is the state after learning only, and the act's own
+    changes (the exploration state and key) come apart, so the caller can keep or drop the action
+    (at a checkpoint it drops it, and the saved learner is the one after learning)."""
+    learner, updated, metrics = learn_step(parts, learner, transition, done, t)
+    action, acted = act_step(parts, learner, next_obs, t + 1)
+    return learner, updated, metrics, action, (acted.explore, acted.key)
 
 
 def env_step(parts: Components, env: JaxEnv, state: LoopState, t: jax.Array) -> tuple[LoopState, StepLog]:
