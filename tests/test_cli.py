@@ -199,6 +199,7 @@ def test_evaluate_finished_run(run_dir, capsys):
     assert all(-3300 < m <= 0 for m in means)  # 200 steps of pendulum cost, each in [-16.3, 0]
 
 
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # imageio's reader starts ffmpeg
 def test_evaluate_writes_a_video_of_every_seed_that_shows_motion(run_dir, tmp_path, capsys):
     imageio = pytest.importorskip("imageio.v2")
     pytest.importorskip("imageio_ffmpeg")
