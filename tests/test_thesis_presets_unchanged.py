@@ -1,8 +1,11 @@
 """The thesis presets keep giving the same numbers: short runs of the presets (their network
-sizes, replay, exploration and schedules; only ``total_steps`` shortened) against figures stored
-in ``tests/data/thesis_presets.json``. A change that alters what a preset computes (an option
-that is not off by default, a reordered random draw, another loss) moves these figures by far
-more than the tolerance, which only absorbs float rounding of another CPU's vector units.
+sizes, replay, exploration and schedules; only ``total_steps`` shortened to the warm-up and six
+steps of U = 10 updates) against figures stored in ``tests/data/thesis_presets.json``. A change
+that alters what a preset computes (an option that is not off by default, a reordered random
+draw, another loss) moves these figures by far more than the tolerance, which only absorbs float
+rounding of another CPU's vector units: the runs stop after 60 updates because longer ones
+amplify that rounding through the replay's draws (after 140 updates two x86 CPUs differed by up to 0.8%
+in the parameters while 256- and 512-bit vectors on one CPU agree to 1e-8).
 
 Regenerate the file only for an intended change of the presets' numbers:
 ``python tests/test_thesis_presets_unchanged.py --write``."""
@@ -21,11 +24,11 @@ DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "thesis_
 
 RUNS = {
     # DMLAC n = 3 (lambda-returns), prioritized replay as the original code, epsilon-greedy.
-    "pendulum-dmlac-3step": dict(preset="pendulum", n_step=3, total_steps=270, num_seeds=2),
+    "pendulum-dmlac-3step": dict(preset="pendulum", n_step=3, total_steps=262, num_seeds=2),
     # DDPG on the same preset.
-    "pendulum-ddpg": dict(preset="pendulum", algo="ddpg", total_steps=270),
+    "pendulum-ddpg": dict(preset="pendulum", algo="ddpg", total_steps=262),
     # OU warm-up for the first episode, observation scale, termination with absorbing transitions.
-    "mountaincar-dmlac": dict(preset="mountaincar", total_steps=160, learning_starts=100),
+    "mountaincar-dmlac": dict(preset="mountaincar", total_steps=106, learning_starts=100),
 }
 
 
