@@ -27,11 +27,14 @@ def exists(directory: str) -> bool:
     return os.path.isfile(path(directory))
 
 
-def save(directory: str, config: Config, state: Any, step: int, logs: dict[str, np.ndarray]) -> str:
-    """Write ``state`` (any pytree of arrays) after ``step`` environment steps, with the logs so far."""
+def save(directory: str, config: Config, state: Any, step: int, logs: dict[str, np.ndarray],
+         sweep: Any = None) -> str:
+    """Write ``state`` (any pytree of arrays) after ``step`` environment steps, with the logs so far
+    (and, for a hyperparameter sweep, its grid: ``sweep.to_dict()``)."""
     os.makedirs(directory, exist_ok=True)
     payload = {
         "config": config.to_json(),
+        "sweep": None if sweep is None else json.dumps(sweep.to_dict()),
         "step": int(step),
         "state": serialization.to_state_dict(jax.device_get(state)),
         "logs": {k: np.asarray(v) for k, v in logs.items()},
@@ -96,13 +99,37 @@ def _fill_missing(template: Any, saved: Any) -> Any:
     return {k: _fill_missing(v, saved[k]) if k in saved else v for k, v in template.items()}
 
 
-def load(directory: str, config: Config, template: Any) -> tuple[Any, int, dict[str, np.ndarray]]:
-    """Read a checkpoint into the structure of ``template``; ``config`` must match the saved one."""
+def read_sweep(directory: str) -> dict[str, Any] | None:
+    """The grid (``{"fields": [...], "points": [[...], ...]}``) of a sweep's checkpoint; ``None``
+    for an ordinary run's."""
+    saved = _read(directory).get("sweep")
+    return None if saved is None else json.loads(saved)
+
+
+def check_sweep(directory: str, sweep: Any = None) -> None:
+    """``ValueError`` unless the checkpoint in ``directory`` was written by the sweep ``sweep``
+    (``None``: by an ordinary run)."""
+    _check_sweep(directory, _read(directory), sweep)
+
+
+def _check_sweep(directory: str, payload: dict, sweep: Any) -> None:
+    saved = None if payload.get("sweep") is None else json.loads(payload["sweep"])
+    mine = None if sweep is None else sweep.to_dict()
+    if saved != mine:
+        raise ValueError(f"checkpoint in {directory!r} was written by {_describe(saved)}, not "
+                         f"{_describe(mine)}. Use another directory, or start afresh (resume=False; --no-resume).")
+
+
+def load(directory: str, config: Config, template: Any,
+         sweep: Any = None) -> tuple[Any, int, dict[str, np.ndarray]]:
+    """Read a checkpoint into the structure of ``template``; ``config`` (and ``sweep``, the grid
+    of a hyperparameter sweep, or ``None``) must match the saved one."""
     payload = _read(directory)
     diff = config_differences(Config.from_dict(json.loads(payload["config"])), config)
     if diff:
         raise ValueError(f"checkpoint in {directory!r} was written by a different config; differing "
                          f"fields: {diff}. Use another directory or resume=False.")
+    _check_sweep(directory, payload, sweep)
     saved = _fill_missing(serialization.to_state_dict(template), payload["state"])
     state = serialization.from_state_dict(template, saved)
     _check_shapes(directory, template, state)
@@ -119,3 +146,28 @@ def _check_shapes(directory: str, template: Any, state: Any) -> None:
                 f"checkpoint in {directory!r} holds {jax.tree_util.keystr(path)} with shape {np.shape(x)}, "
                 f"but this version of dmlac_jax expects {np.shape(t)} (a checkpoint written by a version "
                 f"with another state layout). Use another directory or resume=False.")
+
+
+def _describe(sweep: dict[str, Any] | None) -> str:
+    if sweep is None:
+        return "an ordinary run (no sweep)"
+    return f"a sweep over {sweep['fields']} with points {sweep['points']}"
+
+
+def split_sweep(directory: str, point_dirs: list[str], point_configs: list[Config]) -> list[str]:
+    """Write one ordinary checkpoint per point of the sweep checkpoint in ``directory``: point
+    ``p``'s members (``p*S .. p*S + S - 1``, S = ``point_configs[p].num_seeds``) of the state and
+    the logs, under its own config, into ``point_dirs[p]``, so each point's run directory can be
+    evaluated or plotted as a run of its own. Returns the paths written."""
+    payload = _read(directory)
+    if payload.get("sweep") is None:
+        raise ValueError(f"checkpoint in {directory!r} does not hold a sweep")
+    state, step, logs = payload["state"], int(payload["step"]), dict(payload.get("logs") or {})
+    paths = []
+    for p, (out, config) in enumerate(zip(point_dirs, point_configs)):
+        rows = slice(p * config.num_seeds, (p + 1) * config.num_seeds)
+        part = jax.tree.map(lambda x: np.asarray(x)[rows], state)
+        learner = part["learner"] if "learner" in part else part  # LoopState or Learner
+        learner["hypers"] = {}
+        paths.append(save(out, config, part, step, {k: np.asarray(v)[rows] for k, v in logs.items()}))
+    return paths

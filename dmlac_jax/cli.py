@@ -191,12 +191,18 @@ def cmd_train(args) -> int:
     config = _config_from_args(args)
     from dmlac_jax.devices import configure_cpu_devices, parse_cpu_devices
     from dmlac_jax.envs import is_gymnasium_id
+    from dmlac_jax.sweep import Sweep, parse_sweep
 
+    values = parse_sweep(args.sweep) if args.sweep else None
+    grid = Sweep.build(config, values) if values else None
+    members = config.num_seeds * (grid.num_points if grid else 1)
     try:  # before JAX's first computation
         devices = parse_cpu_devices(args.cpu_devices)
-        configure_cpu_devices(devices, config.num_seeds, host_loop=is_gymnasium_id(config.env))
+        configure_cpu_devices(devices, members, host_loop=is_gymnasium_id(config.env))
     except (ValueError, RuntimeError) as e:
         raise ValueError(f"--cpu-devices {args.cpu_devices}: {e}") from None
+    if grid is not None:
+        return _train_sweep(args, config, grid, values)
     from dmlac_jax.results_io import CHECKPOINT_DIR, save_run
     from dmlac_jax.training import EnvironmentFailed, TrainingDiverged, train
 
@@ -233,6 +239,52 @@ def cmd_train(args) -> int:
           + (f", {sps:.0f} steps/s ({s['seed_steps_per_second']:.0f} seed-steps/s)" if sps else "")
           + f", seeds on {s['devices']} device(s)")
     print(f"run directory: {out}")
+    print(f"figure: {paths['figure']}")
+    if config.log_dir:
+        print(f"TensorBoard logs: {config.log_dir} (tensorboard --logdir {config.log_dir})")
+    return 0
+
+
+def _train_sweep(args, config: Config, grid, values: dict[str, list[float]]) -> int:
+    """``train --sweep``: the grid's points x seeds as one program; one run directory per point
+    (``OUT/<field=value,...>``, each with its own finished checkpoint), ``OUT/sweep.csv`` and
+    ``OUT/sweep.png``; the sweep's own resumable checkpoint is ``OUT/checkpoint``."""
+    from dmlac_jax import checkpoint as ckpt
+    from dmlac_jax.results_io import CHECKPOINT_DIR, save_run, save_sweep_summary
+    from dmlac_jax.training import EnvironmentFailed, TrainingDiverged, train
+
+    out = args.out
+    checkpoint_dir = os.path.join(out, CHECKPOINT_DIR)
+    resume = not args.no_resume
+    run_config = grid.run_config(config)
+    if resume and ckpt.exists(checkpoint_dir):
+        ckpt.check_sweep(checkpoint_dir, grid)
+    start = _resume_step(checkpoint_dir, run_config) if resume else 0
+    if start:
+        print(f"resuming the sweep from {checkpoint_dir} at step {start}/{config.total_steps}", file=sys.stderr)
+    try:
+        results = train(config, checkpoint_dir=checkpoint_dir, resume=resume, sweep=values)
+    except (TrainingDiverged, EnvironmentFailed) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; rerun the same command to resume from {checkpoint_dir}", file=sys.stderr)
+        return 130
+    point_dirs = [os.path.join(out, grid.label(p)) for p in range(grid.num_points)]
+    steps_run = config.total_steps - min(start, config.total_steps)
+    for result, d in zip(results, point_dirs):
+        save_run(result, d, steps_run=steps_run)
+    ckpt.split_sweep(checkpoint_dir, [os.path.join(d, CHECKPOINT_DIR) for d in point_dirs],
+                     [r.config for r in results])
+    paths = save_sweep_summary(results, [grid.label(p) for p in range(grid.num_points)], out)
+    r0 = results[0]
+    print(f"sweep of {grid.num_points} point(s) x {config.num_seeds} seed(s) x {config.total_steps} steps "
+          f"as one program of {config.num_seeds * grid.num_points} members on {r0.devices} device(s): "
+          f"compile {r0.compile_seconds:.1f} s, run {r0.run_seconds:.1f} s")
+    with open(paths["table"]) as f:
+        print(f.read().rstrip())
+    print(f"run directories: {', '.join(point_dirs)}")
+    print(f"table: {paths['table']}")
     print(f"figure: {paths['figure']}")
     if config.log_dir:
         print(f"TensorBoard logs: {config.log_dir} (tensorboard --logdir {config.log_dir})")
@@ -370,6 +422,10 @@ def make_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, help="run directory to write")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--tensorboard", metavar="DIR", help="write TensorBoard logs, one run per seed, under DIR (log_dir)")
+    t.add_argument("--sweep", action="append", metavar="FIELD=V1,V2,...", default=[],
+                   help="sweep a numeric field over these values (repeatable: the grid of all of them); the "
+                        "points x seeds train as one program; OUT gets one run directory per point, "
+                        "sweep.csv and sweep.png")
     t.add_argument("--no-resume", action="store_true", help="ignore a checkpoint in OUT/checkpoint")
     t.add_argument("--cpu-devices", default="auto", metavar="auto|N",
                    help="split a CPU backend into N XLA devices and shard the seeds over them "

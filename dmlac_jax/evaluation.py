@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -31,11 +31,11 @@ def evaluate(result, env_id: str, episodes: int = 10, *, seed: int = 10_000,
 
 def evaluate_policy(config: Config, agent_states: Any, obs_dim: int, action_low: np.ndarray,
                     env_id: str, episodes: int = 10, *, seed: int = 10_000,
-                    video_dir: str | None = None) -> np.ndarray:
+                    video_dir: str | None = None, seed_offsets: Sequence[int] | None = None) -> np.ndarray:
     """:func:`evaluate` for seed-batched agent states (leaves ``[num_seeds, ...]``): the mean over
     episodes of :func:`episode_returns`."""
     return episode_returns(config, agent_states, obs_dim, action_low, env_id, episodes, seed=seed,
-                           video_dir=video_dir).mean(axis=1)
+                           video_dir=video_dir, seed_offsets=seed_offsets).mean(axis=1)
 
 
 def video_path(video_dir: str, seed_index: int) -> str:
@@ -45,16 +45,18 @@ def video_path(video_dir: str, seed_index: int) -> str:
 
 def episode_returns(config: Config, agent_states: Any, obs_dim: int, action_low: np.ndarray,
                     env_id: str, episodes: int = 10, *, seed: int = 10_000,
-                    video_dir: str | None = None) -> np.ndarray:
+                    video_dir: str | None = None, seed_offsets: Sequence[int] | None = None) -> np.ndarray:
     """``[num_seeds, episodes]`` returns of the deterministic policy of every seed of
     ``agent_states`` (leaves ``[num_seeds, ...]``): every seed's Gymnasium env (seeded
-    ``seed + i``) steps in lockstep, one vmapped policy call per step (videos: :func:`evaluate`)."""
+    ``seed + i``, or ``seed + seed_offsets[i]``: a sweep's members share their point's seeds)
+    steps in lockstep, one vmapped policy call per step (videos: :func:`evaluate`)."""
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     num_seeds = jax.tree.leaves(agent_states)[0].shape[0]
+    offsets = range(num_seeds) if seed_offsets is None else [int(i) for i in seed_offsets]
     target = config.reacher_target if "Reacher" in env_id else None
     envs = [GymnasiumEnv(env_id, seed=seed + i, time_limit="standard", obs_scale=config.obs_scale,
-                         reacher_target=target, render=video_dir is not None) for i in range(num_seeds)]
+                         reacher_target=target, render=video_dir is not None) for i in offsets]
     videos: list[VideoWriter] = []
     try:
         spec = envs[0].spec

@@ -26,6 +26,7 @@ one for the value function and the policy (|TD error|). ``num_streams=0`` is pla
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from typing import NamedTuple
 
 import chex
@@ -107,9 +108,10 @@ class ReplayBuffer:
             raise ValueError(f"replay capacity must be >= 1, got {self.capacity}")
         if int(self.num_streams) < 0:
             raise ValueError(f"num_streams must be >= 0, got {self.num_streams}")
-        if not self.alpha >= 0:
+        # alpha and eps may be traced (a hyperparameter sweep, dmlac_jax.sweep): checked when numbers.
+        if isinstance(self.alpha, numbers.Real) and not self.alpha >= 0:
             raise ValueError(f"PER alpha must be >= 0, got {self.alpha}")
-        if not self.eps >= 0:
+        if isinstance(self.eps, numbers.Real) and not self.eps >= 0:
             raise ValueError(f"PER eps must be >= 0, got {self.eps}")
         if int(self.fanout) < 2:
             raise ValueError(f"sum-tree fanout must be >= 2, got {self.fanout}")

@@ -466,3 +466,46 @@ def plot_run(run: RunData, path: str | None = None, title: str | None = None) ->
     title = title or run.summary.get("figure_title") or default_title(run.config, run.num_seeds)
     return plot_cumulative_curves([(run.label, run.curve_steps, run.curve)],
                                   path or os.path.join(run.run_dir, FIGURE_FILE), title=title)
+
+
+SWEEP_TABLE_FILE = "sweep.csv"
+SWEEP_FIGURE_FILE = "sweep.png"
+
+
+def save_sweep_summary(results, labels: list[str], out_dir: str) -> dict[str, str]:
+    """A sweep's comparison of its points (``results``: one ``TrainResult`` per point, ``labels``
+    their names): ``sweep.csv``, one row per point with its swept values, the final cumulative
+    reward (mean, min, max over seeds) and, with ``eval_every``, the last evaluation's return
+    (mean, min, max); ``sweep.png``, the evaluation curves of every point (mean and min-max band
+    over seeds), or their cumulative rewards without evaluations."""
+    from dmlac_jax.plotting import plot_curves
+
+    if not results or len(results) != len(labels):
+        raise ValueError(f"save_sweep_summary needs one label per result, got {len(labels)} for {len(results)}")
+    os.makedirs(out_dir, exist_ok=True)
+    paths = {"table": os.path.join(out_dir, SWEEP_TABLE_FILE), "figure": os.path.join(out_dir, SWEEP_FIGURE_FILE)}
+    fields = [kv.split("=", 1)[0] for kv in labels[0].split(",")]
+    evaluated = all(len(r.evaluations.get("step", ())) for r in results)
+    header = ["point", *fields, "seeds", "final_cumulative_reward_mean", "final_cumulative_reward_min",
+              "final_cumulative_reward_max"]
+    if evaluated:
+        header += ["last_eval_step", "last_eval_return_mean", "last_eval_return_min", "last_eval_return_max"]
+    rows = []
+    for label, r in zip(labels, results):
+        final = r.rewards.astype(np.float64).sum(axis=1)
+        row = [label, *(_fmt(getattr(r.config, f)) for f in fields), r.config.num_seeds,
+               _fmt(final.mean()), _fmt(final.min()), _fmt(final.max())]
+        if evaluated:
+            last = np.asarray(r.evaluations["returns"], np.float64)[:, -1]
+            row += [int(r.evaluations["step"][-1]), _fmt(last.mean()), _fmt(last.min()), _fmt(last.max())]
+        rows.append(row)
+    _write_csv(paths["table"], header, rows)
+    title = f"{results[0].config.env}: {run_label(results[0].config)} sweep, {results[0].config.num_seeds} seed(s) per point"
+    if evaluated:
+        plot_curves([(lab, np.asarray(r.evaluations["returns"], np.float64)) for lab, r in zip(labels, results)],
+                    paths["figure"], title=title, ylabel="evaluation return",
+                    xs=[np.asarray(r.evaluations["step"]) for r in results])
+    else:
+        plot_cumulative_curves([(lab, *downsample(r.cumulative_rewards)) for lab, r in zip(labels, results)],
+                               paths["figure"], title=title)
+    return paths

@@ -78,6 +78,9 @@ def test_python_blocks_run(short_presets):
     assert result.config.eval_every == 1000 and result.rewards.shape == (5, SHORT["total_steps"])
     assert namespace["phase2"].config.reacher_target == (-0.159, 0.069)
     assert os.listdir(short_presets / "runs" / "tb" / "seed-4") and os.path.isfile(short_presets / "runs" / "videos" / "seed-4.mp4")
+    points = namespace["points"]
+    assert [r.config.policy_lr for r in points] == [1e-4, 3e-4, 1e-3]
+    assert all(r.rewards.shape == (2, 2_000) and r.evaluations["returns"].shape[0] == 2 for r in points)
 
 
 @pytest.mark.slow
@@ -98,6 +101,9 @@ def test_bash_blocks_run(short_presets, capsys):
     assert os.path.isfile(short_presets / "pendulum.png")
     assert os.path.isfile(short_presets / "runs" / "pendulum-v1-seed1.mp4")
     assert os.listdir(short_presets / "runs" / "tb" / "seed-1")
+    sweep = short_presets / "runs" / "sac-sweep"
+    assert len((sweep / "sweep.csv").read_text().splitlines()) == 1 + 6 and os.path.isfile(sweep / "sweep.png")
+    assert os.path.isfile(sweep / "policy_lr=0.001,tau=0.02" / "summary.json")
 
 
 def _run_in_fresh_process(code: str, cwd) -> None:

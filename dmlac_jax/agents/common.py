@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 from typing import Any, Callable, ClassVar
 
 import chex
@@ -134,7 +136,15 @@ class AgentBase:
         """``H_target`` of a stochastic policy's temperature: ``config.target_entropy``, by default
         ``-(action dimensions)``."""
         t = self.config.target_entropy
-        return -float(len(self.action_low)) if t is None else float(t)
+        if t is None:
+            return -float(len(self.action_low))
+        return float(t) if isinstance(t, numbers.Real) else t  # traced in a sweep
+
+    @property
+    def initial_log_temperature(self) -> jax.Array:
+        """``log(init_temperature)`` as a float32 scalar (the temperature's initial parameter)."""
+        t = self.config.init_temperature
+        return jnp.asarray(math.log(t) if isinstance(t, numbers.Real) else jnp.log(t), jnp.float32)
 
     def _example_inputs(self) -> tuple[jax.Array, jax.Array]:
         return jnp.zeros((self.obs_dim,), jnp.float32), jnp.zeros((len(self.action_low),), jnp.float32)

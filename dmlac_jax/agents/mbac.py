@@ -10,7 +10,6 @@ lambda-returns imagined in the model. With ``ensemble_size=1``, a deterministic 
 from __future__ import annotations
 
 import dataclasses
-import math
 from functools import partial
 
 import chex
@@ -101,7 +100,7 @@ class MBAC(AgentBase):
         s, a = self._example_inputs()
         k_pi, k_critic = jax.random.split(key)
         critic_inputs = (s, a) if self.config.value_kind == "q" else (s,)
-        log_alpha = {"log_alpha": jnp.asarray(math.log(self.config.init_temperature), jnp.float32)}
+        log_alpha = {"log_alpha": self.initial_log_temperature}
         return (init_net(nets["policy"], k_pi, opts["policy"], s, target=False),
                 init_net(nets["critic"], k_critic, opts["critic"], *critic_inputs, target=True),
                 NetState(params=log_alpha, target_params=None, opt_state=opts["temperature"].init(log_alpha)))

@@ -5,7 +5,6 @@ an entropy temperature tuned towards a target entropy."""
 from __future__ import annotations
 
 import dataclasses
-import math
 from functools import partial
 
 import chex
@@ -69,7 +68,7 @@ class SAC(AgentBase):
         nets, opts = self.networks, self.optimizers
         s, a = self._example_inputs()
         k_pi, k_q = jax.random.split(key)
-        log_alpha = {"log_alpha": jnp.asarray(math.log(self.config.init_temperature), jnp.float32)}
+        log_alpha = {"log_alpha": self.initial_log_temperature}
         return SACState(
             policy=init_net(nets["policy"], k_pi, opts["policy"], s, target=False),
             q=init_net(nets["q"], k_q, opts["q"], s, a, target=True),

@@ -15,40 +15,45 @@ import numpy as np
 from dmlac_jax import checkpoint as ckpt
 from dmlac_jax.config import Config
 from dmlac_jax.replay import Transition
+from dmlac_jax.sweep import Sweep, describe_member
 from dmlac_jax.training.compile import compiler_options, matmul_precision
 from dmlac_jax.training.recorder import Recorder, nonfinite_env_message
 from dmlac_jax.training.setup import (
-    build_gym_env, check_eval_env, init_learner, learner_keys, make_components, validate_env_spec)
+    build_gym_env, check_eval_env, init_learner, learner_keys, make_components, seed_offsets, validate_env_spec)
 from dmlac_jax.training.state import EnvironmentFailed, TrainResult
 from dmlac_jax.training.step import act_step, learn_then_act
 
 
 def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
-                    resume: bool) -> TrainResult:
-    """Train on the Gymnasium env ``config.env``; seed ``i`` steps env ``i`` seeded ``seed + i``.
+                    resume: bool, sweep: Sweep | None = None) -> TrainResult:
+    """Train on the Gymnasium env ``config.env``; seed ``i`` steps env ``i`` seeded ``seed + i``
+    (a sweep's member ``i``: ``seed + i % seeds_per_point``).
 
     A resumed run restores the learners (agent, replay, exploration, RNG) and the logs; the
     Gymnasium environments themselves are restarted from a new episode.
     """
-    envs = [build_gym_env(config, seed=config.seed + i) for i in range(config.num_seeds)]
+    seeds_per_point = config.num_seeds // sweep.num_points if sweep else None
+    envs = [build_gym_env(config, seed=config.seed + int(i)) for i in seed_offsets(config, seeds_per_point)]
     try:
-        return _train(config, init, envs, checkpoint_dir, resume)
+        return _train(config, init, envs, checkpoint_dir, resume, sweep)
     finally:
         for env in envs:
             env.close()
 
 
 def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir: str | None,
-           resume: bool) -> TrainResult:
+           resume: bool, sweep: Sweep | None) -> TrainResult:
     spec = envs[0].spec
     validate_env_spec(config, spec.obs_dim, spec.action_low, spec.action_high, init)
     check_eval_env(config, spec.obs_dim, spec.action_dim)
     parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
 
-    keys = learner_keys(config)
+    seeds_per_point = config.num_seeds // sweep.num_points if sweep else None
+    keys = learner_keys(config, seeds_per_point)
+    hypers = sweep.member_hypers(seeds_per_point) if sweep else {}
     t_init = time.perf_counter()  # the initial-learner program compiles agent.init
     if init is None:
-        learners = jax.jit(jax.vmap(lambda k: init_learner(parts, k)))(keys)
+        learners = jax.jit(jax.vmap(lambda k, h: init_learner(parts, k, hypers=h)))(keys, hypers)
     else:
         learners = jax.jit(jax.vmap(lambda k, a: init_learner(parts, k, a)))(keys, init.agent)
     jax.block_until_ready(learners)
@@ -56,7 +61,7 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
 
     t_done, saved_logs = 0, None
     if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
-        learners, t_done, saved_logs = ckpt.load(checkpoint_dir, config, learners)
+        learners, t_done, saved_logs = ckpt.load(checkpoint_dir, config, learners, sweep)
         # The environments restart an episode, so the exploration noise restarts too.
         learners = learners.replace(explore=jax.vmap(parts.exploration.reset, in_axes=(0, None))(
             learners.explore, jnp.bool_(True)))
@@ -67,7 +72,7 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
     learn_act = jax.jit(jax.vmap(partial(learn_then_act, parts), in_axes=(0, 0, 0, 0, None)),
                         donate_argnums=(0,))
 
-    obs = np.stack([_checked(config, 0, i, env.reset) for i, env in enumerate(envs)])
+    obs = np.stack([_checked(config, 0, i, env.reset, sweep) for i, env in enumerate(envs)])
     episode_return = np.zeros(config.num_seeds)
     episode_length = np.zeros(config.num_seeds, np.int64)
 
@@ -87,22 +92,22 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
     pending: list = []
     actions = None  # the next step's actions, when the last call picked them
     t_start = time.perf_counter()
-    with Recorder(parts, checkpoint_dir, t_done, saved_logs) as recorder:
+    with Recorder(parts, checkpoint_dir, t_done, saved_logs, sweep) as recorder:
         for t in range(t_done, config.total_steps):
             if actions is None:
                 actions, learners = act_c(learners, obs, jnp.int32(t))
             actions = np.asarray(actions)
-            steps = [_checked(config, t, i, lambda: env.step(a)) for i, (env, a) in enumerate(zip(envs, actions))]
+            steps = [_checked(config, t, i, lambda: env.step(a), sweep) for i, (env, a) in enumerate(zip(envs, actions))]
             next_obs = np.stack([s.obs for s in steps]).astype(np.float32)
             reward = np.array([s.reward for s in steps], np.float32)
             terminated = np.array([s.terminated for s in steps], bool)
             truncated = np.array([s.truncated for s in steps], bool)
-            _check_finite_step(config, t, obs, actions, next_obs, reward)
+            _check_finite_step(config, t, obs, actions, next_obs, reward, sweep)
             done = terminated | truncated
             transition = Transition(obs, actions, reward, next_obs, terminated)
             obs = next_obs.copy()
             for i in np.flatnonzero(done):
-                obs[i] = _checked(config, t, i, envs[i].reset)
+                obs[i] = _checked(config, t, i, envs[i].reset, sweep)
 
             learners, updated, metrics, actions, (explore, key) = learn_act_c(
                 learners, transition, done, obs, jnp.int32(t))
@@ -133,22 +138,22 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
                            steps_run=config.total_steps - t_done)
 
 
-def _checked(config: Config, t: int, seed: int, call):
+def _checked(config: Config, t: int, seed: int, call, sweep: Sweep | None = None):
     """``call()`` (an env's reset or step); an exception from it becomes :class:`EnvironmentFailed`
     naming the step and the seed."""
     try:
         return call()
     except Exception as e:  # noqa: BLE001 — any env error stops the run with one clear line
-        raise EnvironmentFailed(f"environment {config.env!r} raised at step {t} of seed {seed} "
-                                f"(seed value {config.seed + seed}): {type(e).__name__}: {e}; the last good "
+        raise EnvironmentFailed(f"environment {config.env!r} raised at step {t} of "
+                                f"{describe_member(config, seed, sweep)}: {type(e).__name__}: {e}; the last good "
                                 "checkpoint (if a checkpoint_dir was given) is kept") from e
 
 
 def _check_finite_step(config: Config, t: int, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray,
-                       reward: np.ndarray) -> None:
+                       reward: np.ndarray, sweep: Sweep | None = None) -> None:
     """:class:`EnvironmentFailed` if a seed's env answered a finite observation and action with
     NaN/inf (a non-finite action is a diverged learner's, which the end of the chunk reports)."""
     finite_input = np.isfinite(actions).all(axis=1) & np.isfinite(obs).all(axis=1)
     ok = (np.isfinite(reward) & np.isfinite(next_obs).all(axis=1)) | ~finite_input
     if not ok.all():
-        raise EnvironmentFailed(nonfinite_env_message(config, t, int(np.flatnonzero(~ok)[0])))
+        raise EnvironmentFailed(nonfinite_env_message(config, t, int(np.flatnonzero(~ok)[0]), sweep))

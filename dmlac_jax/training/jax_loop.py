@@ -12,6 +12,7 @@ import jax.numpy as jnp
 
 from dmlac_jax import checkpoint as ckpt
 from dmlac_jax.config import Config
+from dmlac_jax.sweep import Sweep
 from dmlac_jax.training.compile import compiled_chunk_runner
 from dmlac_jax.training.recorder import Recorder, flatten_log
 from dmlac_jax.training.setup import (
@@ -28,19 +29,24 @@ def chunk_length(config: Config) -> int:
 
 
 def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
-              resume: bool) -> TrainResult:
-    """Train on the pure-JAX or Brax env ``config.env`` (see :func:`dmlac_jax.train`)."""
+              resume: bool, sweep: Sweep | None = None) -> TrainResult:
+    """Train on the pure-JAX or Brax env ``config.env`` (see :func:`dmlac_jax.train`); with
+    ``sweep``, ``config`` is the sweep's :meth:`~dmlac_jax.sweep.Sweep.run_config` and its seeds
+    are the sweep's members."""
     env = build_env(config)
     spec = env.spec
     validate_env_spec(config, spec.obs_dim, spec.action_low, spec.action_high, init)
     check_eval_env(config, spec.obs_dim, spec.action_dim)
     parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
 
-    keys = seed_keys(config)
+    seeds_per_point = config.num_seeds // sweep.num_points if sweep else None
+    keys = seed_keys(config, seeds_per_point)
+    hypers = sweep.member_hypers(seeds_per_point) if sweep else {}
     sharding = seed_sharding(config)
     t_init = time.perf_counter()  # the initial-state program compiles env.reset and agent.init
     if init is None:
-        states = jax.jit(jax.vmap(lambda k: init_loop_state(parts, env, k)), out_shardings=sharding)(keys)
+        states = jax.jit(jax.vmap(lambda k, h: init_loop_state(parts, env, k, hypers=h)),
+                         out_shardings=sharding)(keys, hypers)
     else:
         states = jax.jit(jax.vmap(lambda k, a: init_loop_state(parts, env, k, a)),
                          out_shardings=sharding)(keys, init.agent)
@@ -50,7 +56,7 @@ def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str |
     chunk = chunk_length(config)
     t_done, saved_logs = 0, None
     if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
-        states, t_done, saved_logs = ckpt.load(checkpoint_dir, config, states)
+        states, t_done, saved_logs = ckpt.load(checkpoint_dir, config, states, sweep)
         states = jax.device_put(states, sharding) if sharding is not None else states
         if config.eval_every and t_done % chunk and t_done < config.total_steps:
             raise ValueError(f"cannot resume at step {t_done} with chunk_size={config.chunk_size} and "
@@ -64,7 +70,7 @@ def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str |
     compile_seconds = init_seconds + time.perf_counter() - t_compile
 
     run_seconds = 0.0
-    with Recorder(parts, checkpoint_dir, t_done, saved_logs) as recorder:
+    with Recorder(parts, checkpoint_dir, t_done, saved_logs, sweep) as recorder:
         while t_done < config.total_steps:
             t_start = time.perf_counter()
             new_states, log = compiled(states, jnp.int32(t_done))

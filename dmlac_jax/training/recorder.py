@@ -13,7 +13,8 @@ import numpy as np
 from dmlac_jax import checkpoint as ckpt
 from dmlac_jax.config import Config, eval_env_id
 from dmlac_jax.evaluation import evaluate_policy
-from dmlac_jax.training.setup import Components
+from dmlac_jax.sweep import Sweep, describe_member
+from dmlac_jax.training.setup import Components, seed_offsets
 from dmlac_jax.training.sharding import fetch
 from dmlac_jax.training.state import EnvironmentFailed, Learner, StepLog, TrainingDiverged, TrainResult
 from dmlac_jax.training.tensorboard import TensorBoardLog
@@ -29,14 +30,21 @@ class Recorder:
     advances the progress bar. Use it as a context manager so the bar is closed."""
 
     def __init__(self, parts: Components, checkpoint_dir: str | None, start_step: int = 0,
-                 saved_logs: dict[str, np.ndarray] | None = None):
+                 saved_logs: dict[str, np.ndarray] | None = None, sweep: Sweep | None = None):
         self.parts = parts
         self.config = parts.config
         self.checkpoint_dir = checkpoint_dir
+        self.sweep = sweep
+        seeds_per_point = self.config.num_seeds // sweep.num_points if sweep else None
+        self.seed_offsets = seed_offsets(self.config, seeds_per_point)
         self.chunks: list[dict[str, np.ndarray]] = [saved_logs] if saved_logs else []
         self.bar = _progress_bar(self.config, start_step)
-        self.tensorboard = (TensorBoardLog(self.config) if self.config.log_dir and jax.process_index() == 0
-                            else None)
+        self.tensorboard = None
+        if self.config.log_dir and jax.process_index() == 0:
+            groups = [sweep.label(m // seeds_per_point) for m in range(self.config.num_seeds)] if sweep else None
+            texts = ([sweep.point_config(self.config, m // seeds_per_point).replace(num_seeds=seeds_per_point)
+                      .to_json() for m in range(self.config.num_seeds)] if sweep else None)
+            self.tensorboard = TensorBoardLog(self.config, self.seed_offsets, groups, texts)
 
     def __enter__(self) -> "Recorder":
         return self
@@ -63,10 +71,10 @@ class Recorder:
         if env_finite is not None and not env_finite.all():
             bad = np.argwhere(~env_finite)  # rows (seed, step in chunk)
             seed, index = bad[np.argmin(bad[:, 1])]
-            raise EnvironmentFailed(nonfinite_env_message(config, t_start + int(index), int(seed)))
+            raise EnvironmentFailed(nonfinite_env_message(config, t_start + int(index), int(seed), self.sweep))
         metrics_ok = all(np.isfinite(v).all() for k, v in log.items() if k.startswith("metric/"))
         if not (metrics_ok and check_finite(agent_states)):
-            raise TrainingDiverged(_diverged_message(config, t_start, t_end, log))
+            raise TrainingDiverged(_diverged_message(config, t_start, t_end, log, self.sweep))
         if config.eval_every:
             log["eval_return"] = self._evaluation_column(log, t_end, agent_states)
         self.chunks.append(log)
@@ -75,7 +83,7 @@ class Recorder:
         if self.checkpoint_dir is not None:
             state = snapshot()
             if jax.process_index() == 0:
-                ckpt.save(self.checkpoint_dir, config, state, t_end, self.logs())
+                ckpt.save(self.checkpoint_dir, config, state, t_end, self.logs(), self.sweep)
         if self.bar is not None:
             self.bar.update(n_valid)
         if self.tensorboard is not None:
@@ -90,7 +98,7 @@ class Recorder:
             column[:, -1] = evaluate_policy(config, fetch(agent_states), self.parts.agent.obs_dim,
                                             np.asarray(self.parts.exploration.action_low, np.float32),
                                             eval_env_id(config), config.eval_episodes,
-                                            seed=EVAL_SEED_BASE + t_end)
+                                            seed=EVAL_SEED_BASE + t_end, seed_offsets=self.seed_offsets)
         return column
 
     def result(self, learner: Learner, compile_seconds: float, run_seconds: float, action_low,
@@ -146,17 +154,23 @@ def check_finite(tree: Any) -> bool:
     return bool(_all_finite(tree))
 
 
-def nonfinite_env_message(config: Config, step: int, seed: int) -> str:
+def nonfinite_env_message(config: Config, step: int, seed: int, sweep: Sweep | None = None) -> str:
     """The one line that stops a run whose environment returned a NaN/inf observation or reward."""
     return (f"environment {config.env!r} returned a non-finite observation or reward at step {step} "
-            f"of seed {seed} (seed value {config.seed + seed}); the run stopped there and the last good "
+            f"of {describe_member(config, seed, sweep)}; the run stopped there and the last good "
             "checkpoint (if a checkpoint_dir was given) is kept")
 
 
-def _diverged_message(config: Config, t_start: int, t_end: int, logs: dict[str, np.ndarray]) -> str:
-    bad = [k.split("/", 1)[1] for k, v in logs.items() if k.startswith("metric/") and
-           not np.isfinite(v).all()]
-    return (f"training diverged between steps {t_start} and {t_end} of {config.algo} on {config.env}: "
+def _diverged_message(config: Config, t_start: int, t_end: int, logs: dict[str, np.ndarray],
+                      sweep: Sweep | None = None) -> str:
+    metrics = {k.split("/", 1)[1]: v for k, v in logs.items() if k.startswith("metric/")}
+    bad = [k for k, v in metrics.items() if not np.isfinite(v).all()]
+    members = sorted({int(m) for v in metrics.values() for m in np.flatnonzero(~np.isfinite(v).all(axis=1))})
+    where = ""
+    if members:
+        shown = "; ".join(describe_member(config, m, sweep) for m in members[:4])
+        where = f" in {shown}" + (f" and {len(members) - 4} more" if len(members) > 4 else "")
+    return (f"training diverged between steps {t_start} and {t_end} of {config.algo} on {config.env}{where}: "
             f"non-finite {', '.join(bad) or 'parameters'}. The last good checkpoint (if a checkpoint_dir "
             f"was given) is kept; try lower learning rates or a smaller discount.")
 

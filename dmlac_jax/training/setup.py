@@ -14,6 +14,7 @@ from dmlac_jax.config import Config, eval_env_id
 from dmlac_jax.envs import GymnasiumEnv, JaxEnv, make_env
 from dmlac_jax.exploration import Exploration
 from dmlac_jax.replay import example_transition
+from dmlac_jax.sweep import member_seed_offsets, specialise
 from dmlac_jax.training.state import Learner, LoopState, TrainResult
 
 
@@ -55,38 +56,59 @@ def make_components(config: Config, obs_dim: int, low, high) -> Components:
     return Components(config=config, agent=agent, exploration=build_exploration(config, low, high))
 
 
-def seed_keys(config: Config) -> jax.Array:
+def with_hypers(parts: Components, hypers: dict[str, Any] | None) -> Components:
+    """``parts`` for one member of a hyperparameter sweep: the config, agent and exploration
+    rebuilt around the member's (traced) swept values; ``parts`` itself in an ordinary run."""
+    if not hypers:
+        return parts
+    agent = parts.agent
+    return make_components(specialise(parts.config, hypers), agent.obs_dim, agent.action_low, agent.action_high)
+
+
+def seed_offsets(config: Config, seeds_per_point: int | None = None) -> np.ndarray:
+    """``[num_seeds]``: member ``i`` uses seed ``seed + offsets[i]``; ``i`` itself, except in a
+    sweep (``seeds_per_point`` seeds per grid point), where it is ``i % seeds_per_point``."""
+    return member_seed_offsets(config.num_seeds, seeds_per_point or config.num_seeds)
+
+
+def seed_keys(config: Config, seeds_per_point: int | None = None) -> jax.Array:
     """``[num_seeds]`` keys: ``PRNGKey(seed + i)``, folded with ``step_offset`` when a run continues
     a schedule (a transfer phase), so a second phase never replays the first one's random numbers.
-    Seed ``i`` of a run therefore trains exactly as a one-seed run with ``seed = seed + i``."""
-    keys = [jax.random.PRNGKey(config.seed + i) for i in range(config.num_seeds)]
+    Seed ``i`` of a run therefore trains exactly as a one-seed run with ``seed = seed + i``
+    (in a sweep, ``i`` is the member's :func:`seed_offsets`)."""
+    keys = [jax.random.PRNGKey(config.seed + int(i)) for i in seed_offsets(config, seeds_per_point)]
     if config.step_offset:
         keys = [jax.random.fold_in(k, config.step_offset) for k in keys]
     return jnp.stack(keys)
 
 
-def init_learner(parts: Components, seed_key: jax.Array, agent_state: Any | None = None) -> Learner:
-    """A fresh learner for one seed; ``agent_state`` (transfer) keeps networks, Adam and targets."""
+def init_learner(parts: Components, seed_key: jax.Array, agent_state: Any | None = None,
+                 hypers: dict[str, jax.Array] | None = None) -> Learner:
+    """A fresh learner for one seed; ``agent_state`` (transfer) keeps networks, Adam and targets;
+    ``hypers``: a sweep member's swept values (``{field: []}``)."""
     k_agent, key = jax.random.split(seed_key)
+    parts = with_hypers(parts, hypers)
     agent = parts.agent
     if agent_state is None:
         agent_state = agent.init(k_agent)
     replay = agent.replay_buffer.init(example_transition(agent.obs_dim, len(agent.action_low)))
-    return Learner(agent=agent_state, replay=replay, explore=parts.exploration.init(), key=key)
+    return Learner(agent=agent_state, replay=replay, explore=parts.exploration.init(), key=key,
+                   hypers=dict(hypers or {}))
 
 
-def init_loop_state(parts: Components, env: JaxEnv, key: jax.Array, agent_state: Any = None) -> LoopState:
+def init_loop_state(parts: Components, env: JaxEnv, key: jax.Array, agent_state: Any = None,
+                    hypers: dict[str, jax.Array] | None = None) -> LoopState:
     """The initial per-seed loop state: a fresh learner and a reset environment."""
     k_learner, k_env = jax.random.split(key)
-    learner = init_learner(parts, k_learner, agent_state)
+    learner = init_learner(parts, k_learner, agent_state, hypers)
     env_state, obs = env.reset(k_env)
     return LoopState(learner, env_state, obs, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32))
 
 
-def learner_keys(config: Config) -> jax.Array:
+def learner_keys(config: Config, seeds_per_point: int | None = None) -> jax.Array:
     """``[num_seeds]`` learner keys, split from :func:`seed_keys` as :func:`init_loop_state` does,
     so the Gymnasium path's learners start exactly as the pure-JAX path's."""
-    return jax.vmap(lambda k: jax.random.split(k)[0])(seed_keys(config))
+    return jax.vmap(lambda k: jax.random.split(k)[0])(seed_keys(config, seeds_per_point))
 
 
 # ------------------------------------------------------------------------------- validation

@@ -27,12 +27,14 @@ class EnvironmentFailed(RuntimeError):
 
 @struct.dataclass
 class Learner:
-    """Per-seed state of everything but the environment: agent, replay, exploration, RNG."""
+    """Per-seed state of everything but the environment: agent, replay, exploration, RNG, and in
+    a hyperparameter sweep the member's swept values (``{field: []}``; empty otherwise)."""
 
     agent: Any
     replay: ReplayState
     explore: ExplorationState
     key: jax.Array
+    hypers: dict[str, jax.Array] = struct.field(default_factory=dict)
 
 
 @struct.dataclass

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from dmlac_jax.envs import JaxEnv
 from dmlac_jax.replay import ReplayState, Transition
-from dmlac_jax.training.setup import Components
+from dmlac_jax.training.setup import Components, with_hypers
 from dmlac_jax.training.state import Learner, LoopState, StepLog
 
 
@@ -25,6 +25,7 @@ def act_step(parts: Components, learner: Learner, obs: jax.Array,
              t: jax.Array) -> tuple[jax.Array, Learner]:
     """The executed action ``[A]`` for ``obs [S]`` at step ``t`` (the agent's behaviour action:
     greedy, or a sample of a stochastic policy; then exploration)."""
+    parts = with_hypers(parts, learner.hypers)
     key, k_act = jax.random.split(learner.key)
     behaviour = parts.agent.behaviour_action(learner.agent, obs, k_act)
     action, explore = parts.exploration.select(learner.explore, k_act, behaviour, t)
@@ -75,6 +76,7 @@ def learn_step(parts: Components, learner: Learner, transition: Transition, done
     ``t`` must not be batched (it is shared by all seeds) so the ``lax.cond`` stays a real branch
     under ``vmap`` and no update is computed before learning starts.
     """
+    parts = with_hypers(parts, learner.hypers)
     agent = parts.agent
     key, k_store, k_update = jax.random.split(learner.key, 3)
     agent_state = agent.observe(learner.agent, transition)

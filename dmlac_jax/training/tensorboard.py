@@ -1,5 +1,7 @@
 """TensorBoard logs of a run (``Config.log_dir``), written from the host between chunks with
-tensorboardX (no TensorFlow): one run directory per seed, ``<log_dir>/seed-<seed value>``.
+tensorboardX (no TensorFlow): one run directory per seed, ``<log_dir>/seed-<seed value>``, and
+in a hyperparameter sweep per point and seed, ``<log_dir>/<point label>/seed-<seed value>`` (a
+point's label is ``field=value,...``, e.g. ``policy_lr=0.0003``).
 
 Scalars, at the environment step they belong to:
 
@@ -31,19 +33,28 @@ def _writer_class():
     return SummaryWriter
 
 
-def seed_log_dir(log_dir: str, seed_value: int) -> str:
-    """The run directory of the seed with value ``seed_value`` (``Config.seed + i``)."""
-    return os.path.join(log_dir, f"seed-{seed_value}")
+def seed_log_dir(log_dir: str, seed_value: int, point: str | None = None) -> str:
+    """The run directory of the seed with value ``seed_value`` (``Config.seed + i``), under the
+    sweep point labelled ``point`` if one is given."""
+    return os.path.join(log_dir, *([point] if point else []), f"seed-{seed_value}")
 
 
 class TensorBoardLog:
-    """One ``SummaryWriter`` per seed; :meth:`write` takes a finished chunk's logs."""
+    """One ``SummaryWriter`` per seed (member ``i`` has seed ``seed + seed_offsets[i]`` and, in a
+    sweep, the point label ``points[i]`` and the point's config ``config_texts[i]``); :meth:`write`
+    takes a finished chunk's logs."""
 
-    def __init__(self, config: Config):
+    def __init__(self, config: Config, seed_offsets=None, points: list[str] | None = None,
+                 config_texts: list[str] | None = None):
         writer = _writer_class()
-        self.writers = [writer(seed_log_dir(config.log_dir, config.seed + i)) for i in range(config.num_seeds)]
-        for w in self.writers:
-            w.add_text("config", f"```\n{config.to_json()}\n```")
+        offsets = range(config.num_seeds) if seed_offsets is None else [int(i) for i in seed_offsets]
+        labels = points or [None] * config.num_seeds
+        texts = config_texts or [config.to_json()] * config.num_seeds
+        self.writers = [writer(seed_log_dir(config.log_dir, config.seed + i, p)) for i, p in zip(offsets, labels)]
+        for w, p, text in zip(self.writers, labels, texts):
+            w.add_text("config", f"```\n{text}\n```")
+            if p:
+                w.add_text("sweep point", p)
         self.clock = time.perf_counter()
 
     def write(self, log: dict[str, np.ndarray], t_start: int) -> None:
