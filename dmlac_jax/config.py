@@ -427,7 +427,7 @@ _STANDARD = dict(algo="mbac", time_limit="standard", replay="uniform", replay_ca
                  n_step=1, lam=0.95, eval_every=1_000, eval_episodes=10)
 
 PRESETS.update({
-    "pendulum-v1": dict(_STANDARD, env="pendulum", total_steps=10_000, replay_capacity=10_000, updates_per_step=3,
+    "pendulum-v1": dict(_STANDARD, env="pendulum", total_steps=10_000, replay_capacity=10_000, updates_per_step=5,
                         batch_size=128, model_hidden=(128, 128)),
     "mountaincar-v0": dict(_STANDARD, env="mountaincar", total_steps=20_000, replay_capacity=20_000,
                            warmup="ou", warmup_episodes=1),

@@ -104,3 +104,17 @@ def test_spread_draws_protocol_evaluations_and_takes_the_iqm_over_seeds():
     iqms = spread.protocol_iqms(noisy, 10, 3000)
     assert abs(iqms.mean() + 150.0) < 0.5
     assert 40 / np.sqrt(10) / np.sqrt(8) < iqms.std() < 40 / np.sqrt(10) / np.sqrt(3)
+
+
+def test_evaluation_par_replays_the_protocols_own_episode_sets():
+    """Policy i on episode set i is exactly the evaluation seed i of its run met at that step."""
+    from dmlac_jax import train
+
+    config = Config.preset("pendulum-v1", algo="sac", num_seeds=2, seed=11, total_steps=60, eval_every=60,
+                           eval_episodes=2, learning_starts=30, batch_size=16, updates_per_step=1,
+                           policy_hidden=(16,), sa_hidden=(16,), embed_dim=16, progress=False)
+    result = train(config)
+    table = spread.evaluation_par([result], 60, 2)  # [policies, sets]
+    assert table.shape == (2, 2)
+    np.testing.assert_allclose(np.diag(table), result.evaluations["returns"][:, -1], rtol=1e-9)
+    assert table[0, 0] != table[0, 1]  # the sets differ

@@ -6,7 +6,8 @@ their IQM.
 Usage::
 
     python benchmarks/standard/spread.py TASK [--algos mbac,sac] [--episodes 300] [--protocol-episodes 10]
-                                         [--target -155] [--reps 2000] [--out-root docs/standard]
+                                         [--target -155] [--reps 2000] [--par-steps 2000,10000]
+                                         [--out-root docs/standard]
 
 For every algorithm (``--algos``, default all) of ``TASK`` with finished groups under ``--out-root`` (``run.py``), each seed's
 final (checkpointed) deterministic policy plays ``--episodes`` episodes of the task's Gymnasium env
@@ -15,8 +16,11 @@ return distribution over start states: drawing ``--protocol-episodes`` of them p
 evaluation of the protocol does, and taking rliable's IQM over the seeds, ``--reps`` times, gives
 the IQM's spread that comes from the evaluation's start states alone, with the policies fixed;
 with ``--target``, the probability that one evaluation reaches it and that every evaluation of the
-protocol (from its target step on) does. Prints a line per algorithm and writes (or updates)
-``<task>/spread.json``.
+protocol (from its target step on) does. With ``--par-steps``, every final policy of every
+algorithm also plays the very episodes of the protocol's evaluations at those steps (seed ``i`` of
+a group meets env seed 10,000 + t + i at step t): the IQM over those sets of the median policy and
+of the best policy per set is what the start states of that evaluation allow. Prints a line per
+algorithm (and step) and writes (or updates) ``<task>/spread.json``.
 """
 
 from __future__ import annotations
@@ -35,24 +39,50 @@ DEFAULT_OUT = os.path.join(_ROOT, "docs", "standard")
 SPREAD_SEED = 900_000
 
 
-def final_returns(task_dir: str, algo: str, episodes: int) -> tuple[list[int], np.ndarray]:
-    """``(training seeds, returns [seeds, episodes])`` of every finished group of ``algo``."""
+def finished_results(task_dir: str, algo: str) -> list:
+    """The :class:`TrainResult` of every finished group of ``algo`` (from its checkpoint)."""
     from dmlac_jax import load_result
-    from dmlac_jax.config import eval_env_id
-    from dmlac_jax.evaluation import episode_returns
 
-    seeds, rows = [], []
+    out = []
     for path in sorted(glob.glob(os.path.join(task_dir, algo, "seeds-*", "evals.json"))):
-        with open(path) as f:
-            group = json.load(f)
         result = load_result(os.path.join(os.path.dirname(path), "checkpoint"))
         if result.rewards.shape[1] < result.config.total_steps:
             raise SystemExit(f"{path}: the group's checkpoint is unfinished ({result.rewards.shape[1]} steps)")
-        rows.append(episode_returns(result.config, result.agent, result.obs_dim, result.action_low,
-                                    eval_env_id(result.config), episodes, seed=SPREAD_SEED))
-        seeds += group["seeds"]
-    if not rows:
+        out.append(result)
+    if not out:
         raise SystemExit(f"no finished groups of {algo!r} under {task_dir}")
+    return out
+
+
+def evaluation_par(results: list, step: int, episodes: int) -> np.ndarray:
+    """``[policies, sets]``: every final policy of ``results`` on each of the evaluation at
+    ``step``'s episode sets (set ``i``: env seed ``EVAL_SEED_BASE + step + i``, what seed ``i`` of
+    a group meets there), ``episodes`` episodes each."""
+    import jax
+
+    from dmlac_jax.config import eval_env_id
+    from dmlac_jax.evaluation import evaluate_policy
+    from dmlac_jax.training.recorder import EVAL_SEED_BASE
+
+    rows = []
+    for r in results:
+        n = r.config.num_seeds
+        for p in range(n):
+            same = jax.tree.map(lambda x: np.repeat(np.asarray(x)[p:p + 1], n, axis=0), r.agent)
+            rows.append(evaluate_policy(r.config, same, r.obs_dim, r.action_low, eval_env_id(r.config), episodes,
+                                        seed=EVAL_SEED_BASE + step))
+    return np.array(rows)
+
+
+def final_returns(task_dir: str, algo: str, episodes: int) -> tuple[list[int], np.ndarray]:
+    """``(training seeds, returns [seeds, episodes])`` of every finished group of ``algo``."""
+    from dmlac_jax.config import eval_env_id
+    from dmlac_jax.evaluation import episode_returns
+
+    results = finished_results(task_dir, algo)
+    seeds = [r.config.seed + i for r in results for i in range(r.config.num_seeds)]
+    rows = [episode_returns(r.config, r.agent, r.obs_dim, r.action_low, eval_env_id(r.config), episodes,
+                            seed=SPREAD_SEED) for r in results]
     return seeds, np.concatenate(rows)
 
 
@@ -77,6 +107,8 @@ def main(argv=None) -> int:
     ap.add_argument("--target", type=float, default=None)
     ap.add_argument("--reps", type=int, default=2000)
     ap.add_argument("--out-root", default=DEFAULT_OUT)
+    ap.add_argument("--par-steps", default="", help="comma-separated evaluation steps: every final policy of "
+                    "every algorithm on that evaluation's own episode sets (the par of those start states)")
     args = ap.parse_args(argv)
     sys.path.insert(0, _ROOT)
 
@@ -107,6 +139,24 @@ def main(argv=None) -> int:
         if args.target is not None:
             line += f"; P(IQM >= {args.target:g}) {p:.2f} at one evaluation"
         print(line, flush=True)
+    if args.par_steps:
+        from rliable import metrics
+
+        results = [r for algo in algos for r in finished_results(task_dir, algo)]
+        with open(sorted(glob.glob(os.path.join(task_dir, algos[0], "seeds-*", "evals.json")))[0]) as f:
+            episodes = json.load(f)["config"]["eval_episodes"]
+        summary["par"] = {}
+        for step in (int(x) for x in args.par_steps.split(",")):
+            table = evaluation_par(results, step, episodes)  # [policies, sets]
+            median, best = np.median(table, axis=0), table.max(axis=0)
+            summary["par"][str(step)] = {"policies": len(table), "median_policy_per_set": median.round(1).tolist(),
+                                         "best_policy_per_set": best.round(1).tolist(),
+                                         "iqm_median_policy": float(metrics.aggregate_iqm(median[:, None])),
+                                         "iqm_best_policy": float(metrics.aggregate_iqm(best[:, None]))}
+            row = summary["par"][str(step)]
+            print(f"evaluation at {step}: {len(table)} final policies on its {table.shape[1]} episode sets: IQM over "
+                  f"the sets of the median policy {row['iqm_median_policy']:.1f}, of the best policy per set "
+                  f"{row['iqm_best_policy']:.1f}", flush=True)
     path = os.path.join(task_dir, "spread.json")
     if os.path.isfile(path):  # keep the algorithms this call did not measure
         with open(path) as f:
