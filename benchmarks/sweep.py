@@ -44,7 +44,7 @@ def _child(args) -> dict:
 
     values = [float(v) for v in args.values.split(",")]
     members = args.seeds * (len(values) if args.variant == "sweep" else 1)
-    use_cpu_devices(cpu_devices_for(members))
+    use_cpu_devices(args.sweep_devices if args.variant == "sweep" and args.sweep_devices else cpu_devices_for(members))
     from dmlac_jax import train
 
     config = _config(args)
@@ -75,6 +75,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--steps", type=int, default=2_000)
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--sweep-devices", type=int, help="CPU devices of the sweep program (default: cpu_devices_for(P*S))")
+    p.add_argument("--only", choices=("sweep", "separate"), help="run one variant only (no ratios)")
     p.add_argument("--json", help="write the measurements here")
     p.add_argument("--variant", choices=("sweep", "separate"), help=argparse.SUPPRESS)  # child process
     args = p.parse_args(argv)
@@ -84,9 +86,13 @@ def main(argv=None) -> int:
 
     common = ["--preset", args.preset, "--algo", args.algo, "--field", args.field, "--values", args.values,
               "--seeds", str(args.seeds), "--steps", str(args.steps)]
+    if args.sweep_devices:
+        common += ["--sweep-devices", str(args.sweep_devices)]
     runs = []
     for rep in range(args.repeats):
         order = ("sweep", "separate") if rep % 2 == 0 else ("separate", "sweep")
+        if args.only:
+            order = (args.only,)
         pair = {}
         for variant in order:
             out = subprocess.run([sys.executable, __file__, *common, "--variant", variant], check=True,
@@ -95,6 +101,8 @@ def main(argv=None) -> int:
             print(f"repeat {rep + 1} {variant}: wall {pair[variant]['wall_seconds']:.1f} s, compile "
                   f"{pair[variant]['compile_seconds']:.1f} s, run {pair[variant]['run_seconds']:.1f} s", flush=True)
         runs.append(pair)
+    if args.only:
+        return 0
 
     points = len(args.values.split(","))
     print(f"\n{args.algo} on {args.preset}, {args.field} in {{{args.values}}}: {points} points x {args.seeds} seeds x "

@@ -204,7 +204,7 @@ def cmd_train(args) -> int:
     if grid is not None:
         return _train_sweep(args, config, grid, values)
     from dmlac_jax.results_io import CHECKPOINT_DIR, save_run
-    from dmlac_jax.training import EnvironmentFailed, TrainingDiverged, train
+    from dmlac_jax.training import train
 
     out = args.out
     checkpoint_dir = os.path.join(out, CHECKPOINT_DIR)
@@ -212,14 +212,9 @@ def cmd_train(args) -> int:
     start = _resume_step(checkpoint_dir, config) if resume else 0
     if start:
         print(f"resuming from {checkpoint_dir} at step {start}/{config.total_steps}", file=sys.stderr)
-    try:
-        result = train(config, checkpoint_dir=checkpoint_dir, resume=resume)
-    except (TrainingDiverged, EnvironmentFailed) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"\ninterrupted; rerun the same command to resume from {checkpoint_dir}", file=sys.stderr)
-        return 130
+    result, code = _training(lambda: train(config, checkpoint_dir=checkpoint_dir, resume=resume), checkpoint_dir)
+    if code is not None:
+        return code
     paths = save_run(result, out, steps_run=config.total_steps - min(start, config.total_steps))
     with open(paths["summary"]) as f:
         s = json.load(f)
@@ -245,13 +240,28 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _training(call, checkpoint_dir: str):
+    """``(call(), None)``, or ``(None, exit code)`` for a run that stopped: 1 (diverged or the
+    environment failed, with the error on stderr), 130 (interrupted; rerunning resumes)."""
+    from dmlac_jax.training import EnvironmentFailed, TrainingDiverged
+
+    try:
+        return call(), None
+    except (TrainingDiverged, EnvironmentFailed) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return None, 1
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; rerun the same command to resume from {checkpoint_dir}", file=sys.stderr)
+        return None, 130
+
+
 def _train_sweep(args, config: Config, grid, values: dict[str, list[float]]) -> int:
     """``train --sweep``: the grid's points x seeds as one program; one run directory per point
     (``OUT/<field=value,...>``, each with its own finished checkpoint), ``OUT/sweep.csv`` and
     ``OUT/sweep.png``; the sweep's own resumable checkpoint is ``OUT/checkpoint``."""
     from dmlac_jax import checkpoint as ckpt
     from dmlac_jax.results_io import CHECKPOINT_DIR, save_run, save_sweep_summary
-    from dmlac_jax.training import EnvironmentFailed, TrainingDiverged, train
+    from dmlac_jax.training import train
 
     out = args.out
     checkpoint_dir = os.path.join(out, CHECKPOINT_DIR)
@@ -262,14 +272,10 @@ def _train_sweep(args, config: Config, grid, values: dict[str, list[float]]) -> 
     start = _resume_step(checkpoint_dir, run_config) if resume else 0
     if start:
         print(f"resuming the sweep from {checkpoint_dir} at step {start}/{config.total_steps}", file=sys.stderr)
-    try:
-        results = train(config, checkpoint_dir=checkpoint_dir, resume=resume, sweep=values)
-    except (TrainingDiverged, EnvironmentFailed) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"\ninterrupted; rerun the same command to resume from {checkpoint_dir}", file=sys.stderr)
-        return 130
+    results, code = _training(lambda: train(config, checkpoint_dir=checkpoint_dir, resume=resume, sweep=values),
+                              checkpoint_dir)
+    if code is not None:
+        return code
     point_dirs = [os.path.join(out, grid.label(p)) for p in range(grid.num_points)]
     steps_run = config.total_steps - min(start, config.total_steps)
     for result, d in zip(results, point_dirs):

@@ -133,3 +133,23 @@ def test_throughput_worker_times_a_tiny_configuration():
     text = throughput.table([r, {**spec, "error": "x"}])
     assert "ddpg" in text.splitlines()[2] and "ERROR" in text.splitlines()[3]
     assert [throughput.default_steps(n) for n in (1, 5, 32)] == [50, 10, 3]
+
+
+@pytest.mark.slow
+def test_sweep_benchmark_measures_both_variants(tmp_path):
+    import subprocess
+
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "sweep.py")
+    out = tmp_path / "sweep.json"
+    subprocess.run([sys.executable, script, "--steps", "300", "--seeds", "1", "--values", "1e-4,1e-3",
+                    "--repeats", "1", "--json", str(out)], check=True, capture_output=True, text=True, timeout=900)
+    record = json.loads(out.read_text())
+    (run,) = record["runs"]
+    for variant in ("sweep", "separate"):
+        assert run[variant]["compile_seconds"] > 0 and run[variant]["run_seconds"] > 0
+        assert len(run[variant]["final_cumulative_reward_mean_per_point"]) == 2
+    # The sweep's points train as their configs alone (to float rounding), so the finals agree.
+    assert run["sweep"]["final_cumulative_reward_mean_per_point"] == pytest.approx(
+        run["separate"]["final_cumulative_reward_mean_per_point"], rel=1e-3)
+    m = record["medians"]["compile_seconds"]
+    assert m["ratio"] == pytest.approx(m["separate"] / m["sweep"])
