@@ -153,3 +153,19 @@ def test_sweep_benchmark_measures_both_variants(tmp_path):
         run["separate"]["final_cumulative_reward_mean_per_point"], rel=1e-3)
     m = record["medians"]["compile_seconds"]
     assert m["ratio"] == pytest.approx(m["separate"] / m["sweep"])
+
+
+@pytest.mark.slow
+def test_host_loop_benchmark_times_our_loop_and_the_env(tmp_path):
+    import subprocess
+
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "host_loop.py")
+    out = tmp_path / "host_loop.json"
+    done = subprocess.run([sys.executable, script, "--no-sbx", "--updates", "2", "--steps", "60", "--repeats", "1",
+                           "--json", str(out)], check=True, capture_output=True, text=True, timeout=900)
+    record = json.loads(out.read_text())
+    (row,) = record["runs"]["2"]
+    assert set(row) == {"ours"} and row["ours"]["steps"] == 60
+    assert row["ours"]["steps_per_second"] == pytest.approx(row["ours"]["steps"] / row["ours"]["run_seconds"])
+    assert 1 < record["env_only"]["microseconds_per_step"] < 10_000
+    assert "U=2: ours" in done.stdout
