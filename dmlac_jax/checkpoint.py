@@ -34,7 +34,7 @@ def save(directory: str, config: Config, state: Any, step: int, logs: dict[str, 
     os.makedirs(directory, exist_ok=True)
     payload = {
         "config": config.to_json(),
-        "sweep": None if sweep is None else json.dumps(sweep.to_dict()),
+        "sweep": None if sweep is None else sweep.to_json(),
         "step": int(step),
         "state": serialization.to_state_dict(jax.device_get(state)),
         "logs": {k: np.asarray(v) for k, v in logs.items()},

@@ -266,10 +266,7 @@ def _train_sweep(args, config: Config, grid, values: dict[str, list[float]]) -> 
     out = args.out
     checkpoint_dir = os.path.join(out, CHECKPOINT_DIR)
     resume = not args.no_resume
-    run_config = grid.run_config(config)
-    if resume and ckpt.exists(checkpoint_dir):
-        ckpt.check_sweep(checkpoint_dir, grid)
-    start = _resume_step(checkpoint_dir, run_config) if resume else 0
+    start = _resume_step(checkpoint_dir, grid.run_config(config)) if resume else 0  # train() checks the grid
     if start:
         print(f"resuming the sweep from {checkpoint_dir} at step {start}/{config.total_steps}", file=sys.stderr)
     results, code = _training(lambda: train(config, checkpoint_dir=checkpoint_dir, resume=resume, sweep=values),
@@ -282,7 +279,7 @@ def _train_sweep(args, config: Config, grid, values: dict[str, list[float]]) -> 
         save_run(result, d, steps_run=steps_run)
     ckpt.split_sweep(checkpoint_dir, [os.path.join(d, CHECKPOINT_DIR) for d in point_dirs],
                      [r.config for r in results])
-    paths = save_sweep_summary(results, [grid.label(p) for p in range(grid.num_points)], out)
+    paths = save_sweep_summary(results, [grid.label(p) for p in range(grid.num_points)], list(grid.fields), out)
     r0 = results[0]
     print(f"sweep of {grid.num_points} point(s) x {config.num_seeds} seed(s) x {config.total_steps} steps "
           f"as one program of {config.num_seeds * grid.num_points} members on {r0.devices} device(s): "

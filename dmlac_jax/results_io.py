@@ -472,9 +472,9 @@ SWEEP_TABLE_FILE = "sweep.csv"
 SWEEP_FIGURE_FILE = "sweep.png"
 
 
-def save_sweep_summary(results, labels: list[str], out_dir: str) -> dict[str, str]:
+def save_sweep_summary(results, labels: list[str], fields: list[str], out_dir: str) -> dict[str, str]:
     """A sweep's comparison of its points (``results``: one ``TrainResult`` per point, ``labels``
-    their names): ``sweep.csv``, one row per point with its swept values, the final cumulative
+    their names, ``fields`` the swept fields): ``sweep.csv``, one row per point with its swept values, the final cumulative
     reward (mean, min, max over seeds) and, with ``eval_every``, the last evaluation's return
     (mean, min, max); ``sweep.png``, the evaluation curves of every point (mean and min-max band
     over seeds), or their cumulative rewards without evaluations."""
@@ -484,7 +484,6 @@ def save_sweep_summary(results, labels: list[str], out_dir: str) -> dict[str, st
         raise ValueError(f"save_sweep_summary needs one label per result, got {len(labels)} for {len(results)}")
     os.makedirs(out_dir, exist_ok=True)
     paths = {"table": os.path.join(out_dir, SWEEP_TABLE_FILE), "figure": os.path.join(out_dir, SWEEP_FIGURE_FILE)}
-    fields = [kv.split("=", 1)[0] for kv in labels[0].split(",")]
     evaluated = all(len(r.evaluations.get("step", ())) for r in results)
     header = ["point", *fields, "seeds", "final_cumulative_reward_mean", "final_cumulative_reward_min",
               "final_cumulative_reward_max"]

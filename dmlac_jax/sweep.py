@@ -149,6 +149,10 @@ class Sweep:
         and ``num_seeds * num_points`` members."""
         return self.point_config(config, 0).replace(num_seeds=config.num_seeds * self.num_points)
 
+    def seeds_per_point(self, num_members: int) -> int:
+        """S of a program of ``num_members`` = P * S members."""
+        return num_members // self.num_points
+
     def member_hypers(self, seeds_per_point: int) -> dict[str, np.ndarray]:
         """``{field: [P*S] float32}``: each member's value (member ``p*S + i`` is point ``p``)."""
         values = np.asarray(self.points, np.float32)  # [P, F]
@@ -166,13 +170,8 @@ def describe_member(config: Config, member: int, sweep: Sweep | None = None) -> 
     value 8)"``: member ``member`` of a run of ``config`` (a sweep's :meth:`Sweep.run_config`)."""
     if sweep is None:
         return f"seed {member} (seed value {config.seed + member})"
-    s = config.num_seeds // sweep.num_points
+    s = sweep.seeds_per_point(config.num_seeds)
     return f"seed {member % s} of sweep point {sweep.label(member // s)} (seed value {config.seed + member % s})"
-
-
-def member_seed_offsets(num_members: int, seeds_per_point: int) -> np.ndarray:
-    """``[num_members]`` seed offsets: member ``m`` trains with ``seed + m % seeds_per_point``."""
-    return np.arange(num_members) % seeds_per_point
 
 
 def specialise(config: Config, hypers: Mapping[str, Any]) -> Config:

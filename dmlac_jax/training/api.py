@@ -72,7 +72,6 @@ def split_sweep(result: TrainResult, sweep: Sweep, config: Config) -> list[Train
     for p in range(sweep.num_points):
         rows = slice(p * s, (p + 1) * s)
         take = partial(jax.tree.map, lambda x: x[rows])
-        state = take(result.state)
         evaluations = dict(result.evaluations)
         if evaluations:
             evaluations["returns"] = evaluations["returns"][rows]
@@ -81,7 +80,7 @@ def split_sweep(result: TrainResult, sweep: Sweep, config: Config) -> list[Train
             terminated=result.terminated[rows], truncated=result.truncated[rows],
             episode_returns=result.episode_returns[rows], episode_lengths=result.episode_lengths[rows],
             metrics={k: v[rows] for k, v in result.metrics.items()}, agent=take(result.agent),
-            state=state.replace(hypers={}) if isinstance(state, Learner) else state,
+            state=take(result.state).replace(hypers={}),
             evaluations=evaluations))
     return out
 

@@ -32,8 +32,7 @@ def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir:
     A resumed run restores the learners (agent, replay, exploration, RNG) and the logs; the
     Gymnasium environments themselves are restarted from a new episode.
     """
-    seeds_per_point = config.num_seeds // sweep.num_points if sweep else None
-    envs = [build_gym_env(config, seed=config.seed + int(i)) for i in seed_offsets(config, seeds_per_point)]
+    envs = [build_gym_env(config, seed=config.seed + int(i)) for i in seed_offsets(config, sweep)]
     try:
         return _train(config, init, envs, checkpoint_dir, resume, sweep)
     finally:
@@ -48,9 +47,8 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
     check_eval_env(config, spec.obs_dim, spec.action_dim)
     parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
 
-    seeds_per_point = config.num_seeds // sweep.num_points if sweep else None
-    keys = learner_keys(config, seeds_per_point)
-    hypers = sweep.member_hypers(seeds_per_point) if sweep else {}
+    keys = learner_keys(config, sweep)
+    hypers = sweep.member_hypers(sweep.seeds_per_point(config.num_seeds)) if sweep else {}
     t_init = time.perf_counter()  # the initial-learner program compiles agent.init
     if init is None:
         learners = jax.jit(jax.vmap(lambda k, h: init_learner(parts, k, hypers=h)))(keys, hypers)

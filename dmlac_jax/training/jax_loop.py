@@ -39,9 +39,8 @@ def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str |
     check_eval_env(config, spec.obs_dim, spec.action_dim)
     parts = make_components(config, spec.obs_dim, spec.action_low, spec.action_high)
 
-    seeds_per_point = config.num_seeds // sweep.num_points if sweep else None
-    keys = seed_keys(config, seeds_per_point)
-    hypers = sweep.member_hypers(seeds_per_point) if sweep else {}
+    keys = seed_keys(config, sweep)
+    hypers = sweep.member_hypers(sweep.seeds_per_point(config.num_seeds)) if sweep else {}
     sharding = seed_sharding(config)
     t_init = time.perf_counter()  # the initial-state program compiles env.reset and agent.init
     if init is None:

@@ -35,15 +35,17 @@ class Recorder:
         self.config = parts.config
         self.checkpoint_dir = checkpoint_dir
         self.sweep = sweep
-        seeds_per_point = self.config.num_seeds // sweep.num_points if sweep else None
-        self.seed_offsets = seed_offsets(self.config, seeds_per_point)
+        self.seed_offsets = seed_offsets(self.config, sweep)
         self.chunks: list[dict[str, np.ndarray]] = [saved_logs] if saved_logs else []
         self.bar = _progress_bar(self.config, start_step)
         self.tensorboard = None
         if self.config.log_dir and jax.process_index() == 0:
-            groups = [sweep.label(m // seeds_per_point) for m in range(self.config.num_seeds)] if sweep else None
-            texts = ([sweep.point_config(self.config, m // seeds_per_point).replace(num_seeds=seeds_per_point)
-                      .to_json() for m in range(self.config.num_seeds)] if sweep else None)
+            groups = texts = None
+            if sweep:
+                s = sweep.seeds_per_point(self.config.num_seeds)
+                groups = [sweep.label(m // s) for m in range(self.config.num_seeds)]
+                texts = [sweep.point_config(self.config, m // s).replace(num_seeds=s).to_json()
+                         for m in range(self.config.num_seeds)]
             self.tensorboard = TensorBoardLog(self.config, self.seed_offsets, groups, texts)
 
     def __enter__(self) -> "Recorder":

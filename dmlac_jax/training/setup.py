@@ -14,7 +14,7 @@ from dmlac_jax.config import Config, eval_env_id
 from dmlac_jax.envs import GymnasiumEnv, JaxEnv, make_env
 from dmlac_jax.exploration import Exploration
 from dmlac_jax.replay import example_transition
-from dmlac_jax.sweep import member_seed_offsets, specialise
+from dmlac_jax.sweep import Sweep, specialise
 from dmlac_jax.training.state import Learner, LoopState, TrainResult
 
 
@@ -65,18 +65,19 @@ def with_hypers(parts: Components, hypers: dict[str, Any] | None) -> Components:
     return make_components(specialise(parts.config, hypers), agent.obs_dim, agent.action_low, agent.action_high)
 
 
-def seed_offsets(config: Config, seeds_per_point: int | None = None) -> np.ndarray:
+def seed_offsets(config: Config, sweep: Sweep | None = None) -> np.ndarray:
     """``[num_seeds]``: member ``i`` uses seed ``seed + offsets[i]``; ``i`` itself, except in a
-    sweep (``seeds_per_point`` seeds per grid point), where it is ``i % seeds_per_point``."""
-    return member_seed_offsets(config.num_seeds, seeds_per_point or config.num_seeds)
+    sweep (``config`` its run config), where it is ``i % seeds_per_point``."""
+    members = np.arange(config.num_seeds)
+    return members if sweep is None else members % sweep.seeds_per_point(config.num_seeds)
 
 
-def seed_keys(config: Config, seeds_per_point: int | None = None) -> jax.Array:
+def seed_keys(config: Config, sweep: Sweep | None = None) -> jax.Array:
     """``[num_seeds]`` keys: ``PRNGKey(seed + i)``, folded with ``step_offset`` when a run continues
     a schedule (a transfer phase), so a second phase never replays the first one's random numbers.
     Seed ``i`` of a run therefore trains exactly as a one-seed run with ``seed = seed + i``
     (in a sweep, ``i`` is the member's :func:`seed_offsets`)."""
-    keys = [jax.random.PRNGKey(config.seed + int(i)) for i in seed_offsets(config, seeds_per_point)]
+    keys = [jax.random.PRNGKey(config.seed + int(i)) for i in seed_offsets(config, sweep)]
     if config.step_offset:
         keys = [jax.random.fold_in(k, config.step_offset) for k in keys]
     return jnp.stack(keys)
@@ -105,10 +106,10 @@ def init_loop_state(parts: Components, env: JaxEnv, key: jax.Array, agent_state:
     return LoopState(learner, env_state, obs, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32))
 
 
-def learner_keys(config: Config, seeds_per_point: int | None = None) -> jax.Array:
+def learner_keys(config: Config, sweep: Sweep | None = None) -> jax.Array:
     """``[num_seeds]`` learner keys, split from :func:`seed_keys` as :func:`init_loop_state` does,
     so the Gymnasium path's learners start exactly as the pure-JAX path's."""
-    return jax.vmap(lambda k: jax.random.split(k)[0])(seed_keys(config, seeds_per_point))
+    return jax.vmap(lambda k: jax.random.split(k)[0])(seed_keys(config, sweep))
 
 
 # ------------------------------------------------------------------------------- validation
