@@ -23,9 +23,21 @@ POLICY_KINDS = ("gaussian", "deterministic")
 VALUE_KINDS = ("q", "v")
 CRITIC_TARGETS = ("min", "mean")
 MATMUL_PRECISIONS = ("default", "high", "highest")
-REPLAYS = ("auto", "prioritized", "uniform")
+REPLAYS = ("auto", "prioritized", "uniform", "original")
 NEW_PRIORITIES = ("max", "error")
-TD_PRIORITIES = ("abs", "clipped")
+TD_PRIORITIES = ("abs", "clipped", "clipped_at_insertion")
+PRIORITY_TDS = ("update", "original")
+PER_DRAWS = ("stratified", "iid")
+RESCORE_ORDERS = ("window", "oldest")
+SEEDINGS = ("independent", "thesis")
+
+# What replay="original" sets: the prioritized replay of the thesis' original code
+# (experiencereplay.py, replaybuffer.py; docs/RESULTS.md, "The original code's prioritized replay").
+# Its cap of a new priority at 25x the stream's average is not reproduced: the average it divides
+# by grows with every re-scored entry (get_average_priority), so the cap is effectively off.
+ORIGINAL_REPLAY: dict[str, Any] = dict(
+    per_alpha=1.0, per_beta=0.0, per_eps=0.0, new_priority="error", td_priority="clipped_at_insertion",
+    priority_td="original", rewrite_sampled=False, rescore_per_step=100, rescore_order="oldest", per_draw="iid")
 TIME_LIMITS = ("auto", "none", "standard")
 
 
@@ -55,16 +67,30 @@ class Config:
     critic_lr: float = 1e-3  # V (DMLAC, mbac) or Q (DDPG, SAC, mbac)
 
     # Replay (sections 3.2, 3.3, 4.5).
-    replay: str = "auto"  # "prioritized", "uniform", or "auto": uniform for mbac, else prioritized
+    # "prioritized", "uniform", "auto" (uniform for mbac, else prioritized), or "original": prioritized
+    # as the thesis' original code ran it (sets the fields of ORIGINAL_REPLAY; a conflicting value of
+    # one of them is a ValueError).
+    replay: str = "auto"
     replay_capacity: int = 100_000
     per_alpha: float = 0.6
     per_beta: float = 0.4
     per_eps: float = 1e-6
     new_priority: str = "max"  # a new transition's priority: "max" (section 3.3) or "error" (its own)
     # TD-error priorities (DMLAC's value stream, DDPG's critic stream): "abs" |delta| + eps (section
-    # 3.3), or "clipped" max(delta, 0) + eps (the original code: over-estimated states drop out).
+    # 3.3); "clipped" max(delta, 0) + eps everywhere; "clipped_at_insertion" max(delta, 0) + eps for a
+    # new transition and |delta| + eps when re-scored or rewritten (the original code).
     td_priority: str = "abs"
+    # The TD error priorities are measured by: "update", the agent's own value update (its target
+    # networks, n-step lambda-return); "original", as the original code: DMLAC's one-step model TD
+    # error r~(s, mu'(s)) + gamma V(M_T(s, mu'(s))) - V(s) with the online V, DDPG's
+    # r + gamma Q'(s', mu'(s')) - Q'(s, a) with the target Q in both terms.
+    priority_td: str = "update"
+    rewrite_sampled: bool = True  # rewrite a sampled minibatch's priorities after its update
+    per_draw: str = "stratified"  # "stratified": one draw per mass slice; "iid": independent draws
     rescore_per_step: int = 0  # entries whose priorities are recomputed after each step's updates
+    # Which entries are re-scored: "window", a window moving through the buffer by rescore_per_step
+    # slots per step; "oldest", each stream's entries scored (inserted or re-scored) longest ago.
+    rescore_order: str = "window"
     absorbing_transitions: int = 10  # K absorbing transitions stored per terminal state (DMLAC)
 
     # Exploration.
@@ -78,6 +104,10 @@ class Config:
     epsilon_degree: float = 4.0
     epsilon_horizon: int | None = None  # T of eps_t = ((T - t)/T)^degree; None: total_steps + step_offset
     step_offset: int = 0  # global step of this run's first step (continuing a schedule)
+    # "independent": every seed's environment and exploration draw their own random numbers;
+    # "thesis": they are the same for every seed (section 6.1: one warm-up trajectory and one
+    # exploration sequence), while initialisation, minibatches and the rest still vary per seed.
+    seeding: str = "independent"
     ou_theta: float = 0.15
     ou_sigma: float = 0.2
     gaussian_sigma: float = 0.1
@@ -163,6 +193,8 @@ class Config:
             value = getattr(self, name)
             if isinstance(value, list):
                 object.__setattr__(self, name, tuple(value))
+        if self.replay == "original":
+            _apply_original_replay(self)
         validate(self)
 
     # ------------------------------------------------------------------------------ helpers
@@ -194,6 +226,8 @@ class Config:
     @property
     def effective_replay(self) -> str:
         """``"prioritized"`` or ``"uniform"``: what ``replay`` means (``"auto"``: uniform for mbac)."""
+        if self.replay == "original":
+            return "prioritized"
         if self.replay != "auto":
             return self.replay
         return "uniform" if self.algo == "mbac" else "prioritized"
@@ -238,6 +272,20 @@ def _check_field_names(fields: dict[str, Any]) -> None:
     unknown = sorted(set(fields) - known)
     if unknown:
         raise ValueError(f"unknown Config field(s) {unknown}; known fields: {sorted(known)}")
+
+
+def _apply_original_replay(c: Config) -> None:
+    """Set the fields of :data:`ORIGINAL_REPLAY` on ``c`` (``replay="original"``); a field the
+    caller set to another value than its default or the original's is a ``ValueError``."""
+    defaults = {f.name: f.default for f in dataclasses.fields(Config)}
+    for name, value in ORIGINAL_REPLAY.items():
+        current = getattr(c, name)
+        if current == value:
+            continue
+        _require(current == defaults[name], name, current,
+                 f"replay='original' sets it to {value!r} (the original code's scheme); use "
+                 "replay='prioritized' to choose it yourself")
+        object.__setattr__(c, name, value)
 
 
 def _require(ok: bool, field: str, value: Any, why: str) -> None:
@@ -287,6 +335,12 @@ def validate(c: Config) -> None:
     _require(c.replay in REPLAYS, "replay", c.replay, f"must be one of {REPLAYS}")
     _require(c.new_priority in NEW_PRIORITIES, "new_priority", c.new_priority, f"must be one of {NEW_PRIORITIES}")
     _require(c.td_priority in TD_PRIORITIES, "td_priority", c.td_priority, f"must be one of {TD_PRIORITIES}")
+    for name, options in (("priority_td", PRIORITY_TDS), ("per_draw", PER_DRAWS),
+                          ("rescore_order", RESCORE_ORDERS), ("seeding", SEEDINGS)):
+        _require(getattr(c, name) in options, name, getattr(c, name), f"must be one of {options}")
+    _require(isinstance(c.rewrite_sampled, bool), "rewrite_sampled", c.rewrite_sampled, "must be a bool")
+    _require(c.priority_td == "update" or c.algo in ("dmlac", "ddpg"), "priority_td", c.priority_td,
+             f"'original' is the thesis code's TD error of DMLAC and DDPG; algo={c.algo!r} has none")
     _require(is_int(c.rescore_per_step) and 0 <= c.rescore_per_step <= c.replay_capacity, "rescore_per_step",
              c.rescore_per_step, f"must be an integer in [0, replay_capacity={c.replay_capacity}]")
     _require(is_num(c.per_alpha) and c.per_alpha >= 0, "per_alpha", c.per_alpha, "must be >= 0")

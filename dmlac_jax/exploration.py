@@ -27,10 +27,13 @@ WARMUPS = ("uniform", "ou")
 @struct.dataclass
 class ExplorationState:
     """``ou [A] f32``: the Ornstein-Uhlenbeck process value (starts at ``mu``); ``episodes [] i32``:
-    how many episodes have ended (for ``warmup_episodes``)."""
+    how many episodes have ended (for ``warmup_episodes``); ``key``: the exploration's own key
+    chain when every seed explores with the same random numbers (``Config.seeding="thesis"``),
+    else ``None`` (exploration then draws from the learner's key)."""
 
     ou: jax.Array
     episodes: jax.Array
+    key: jax.Array | None = None
 
 
 def polynomial_epsilon(t: jax.Array, horizon: int | jax.Array, degree: float) -> jax.Array:

@@ -18,6 +18,10 @@ Prioritized replay (section 3.3): ``P(i) = p_i^alpha / sum_j p_j^alpha`` with ``
 a new transition gets the stream's running maximum priority; importance weights
 ``w_i = (1/N * 1/P(i))^beta``, normalised by their maximum over the sampled batch.
 
+With ``track_scoring`` the state also records, per stream, when each entry's priority was last set
+(inserted or re-scored), so that :meth:`ReplayBuffer.least_recently_scored` can re-score the entries
+scored longest ago, as the original code's rotation of its buffers did.
+
 Several *priority streams* share one storage (the model-based variant of section 4.5): DMLAC keeps
 one stream for the transition model (squared error), one for the reward model (squared error) and
 one for the value function and the policy (|TD error|). ``num_streams=0`` is plain uniform replay.
@@ -73,6 +77,9 @@ class ReplayState:
     Separate arrays per stream and level let XLA update them in place.
     ``max_priority``: ``[num_streams] f32`` running maximum of the raw priorities ``p``.
     ``position``: ``[] i32`` next slot to write; ``size``: ``[] i32`` number of filled slots.
+    ``scored_at`` (only with ``track_scoring``, else ``None``): ``[num_streams, capacity] i32``, the
+    stamp of each entry's last priority write in each stream (:data:`NEVER_SCORED` where the slot
+    is empty or not in the stream); ``next_stamp``: ``[] i32``, the next stamp to give.
     """
 
     data: Transition
@@ -80,6 +87,11 @@ class ReplayState:
     max_priority: jax.Array
     position: jax.Array
     size: jax.Array
+    scored_at: jax.Array | None = None
+    next_stamp: jax.Array | None = None
+
+
+NEVER_SCORED = jnp.iinfo(jnp.int32).max
 
 
 class Sample(NamedTuple):
@@ -102,6 +114,7 @@ class ReplayBuffer:
     num_streams: int = 0
     alpha: float = 0.6
     eps: float = 1e-6
+    track_scoring: bool = False  # keep ReplayState.scored_at (for least_recently_scored)
 
     def __post_init__(self):
         if int(self.capacity) < 1:
@@ -113,6 +126,8 @@ class ReplayBuffer:
             raise ValueError(f"PER alpha must be >= 0, got {self.alpha}")
         if isinstance(self.eps, numbers.Real) and not self.eps >= 0:
             raise ValueError(f"PER eps must be >= 0, got {self.eps}")
+        if self.track_scoring and int(self.num_streams) == 0:
+            raise ValueError("track_scoring needs priority streams (num_streams >= 1)")
         if int(self.fanout) < 2:
             raise ValueError(f"sum-tree fanout must be >= 2, got {self.fanout}")
 
@@ -153,6 +168,9 @@ class ReplayBuffer:
             max_priority=jnp.ones((self.num_streams,), jnp.float32),
             position=jnp.zeros((), jnp.int32),
             size=jnp.zeros((), jnp.int32),
+            scored_at=(jnp.full((self.num_streams, self.capacity), NEVER_SCORED, jnp.int32)
+                       if self.track_scoring else None),
+            next_stamp=jnp.zeros((), jnp.int32) if self.track_scoring else None,
         )
 
     def add(self, state: ReplayState, transition: Transition,
@@ -167,13 +185,16 @@ class ReplayBuffer:
         batch: Transition,
         valid: jax.Array | None = None,
         priorities: jax.Array | None = None,
+        in_stream: jax.Array | None = None,
     ) -> ReplayState:
         """Add ``k`` transitions (leaves ``[k, ...]``) to the ring buffer, oldest overwritten first.
 
         ``valid [k] bool``: only these are written, in order (a fixed-shape way to add a variable
         number under ``jit``). ``priorities [k, num_streams]``: raw priorities ``p`` per stream
         (``None``: each stream's current maximum, the usual rule for new samples; ``0`` keeps an
-        entry out of a stream).
+        entry from being drawn). ``in_stream [k, num_streams] bool`` (with ``track_scoring``;
+        default all): whether a row belongs to a stream at all, i.e. is ever re-scored there (a
+        row at priority 0 that belongs to a stream is drawn once it is re-scored above 0).
         """
         k = jax.tree.leaves(batch)[0].shape[0]
         if k > self.capacity:
@@ -200,7 +221,15 @@ class ReplayBuffer:
         if priorities is None:
             priorities = jnp.broadcast_to(state.max_priority, (k, self.num_streams))
         chex.assert_shape(priorities, (k, self.num_streams))
-        return self._set_priorities(new_state, slots, priorities, valid)
+        new_state = self._set_priorities(new_state, slots, priorities, valid)
+        if not self.track_scoring:
+            return new_state
+        members = jnp.ones((k, self.num_streams), jnp.bool_) if in_stream is None else jnp.asarray(in_stream, jnp.bool_)
+        chex.assert_shape(members, (k, self.num_streams))
+        # Rows are stamped in the order they are written; a row outside a stream is NEVER_SCORED there.
+        stamps = jnp.where(members.T, state.next_stamp + offsets, NEVER_SCORED)  # [num_streams, k]
+        scored_at = new_state.scored_at.at[:, write_at].set(stamps, mode="drop")
+        return new_state.replace(scored_at=scored_at, next_stamp=state.next_stamp + n_valid)
 
     def _set_priorities(self, state: ReplayState, slots: jax.Array, priorities: jax.Array,
                         valid: jax.Array) -> ReplayState:
@@ -244,7 +273,29 @@ class ReplayBuffer:
         tree = list(state.tree)
         tree[stream] = self._set_leaves(tree[stream], write_at, indices, self._mass(p))
         p_max = jnp.max(p if valid is None else jnp.where(valid, p, 0.0))
-        return state.replace(tree=tuple(tree), max_priority=state.max_priority.at[stream].max(p_max))
+        state = state.replace(tree=tuple(tree), max_priority=state.max_priority.at[stream].max(p_max))
+        if not self.track_scoring:
+            return state
+        # Stamped in the order given (least_recently_scored gives the oldest first, so the
+        # re-scored entries keep their order among themselves, as the original's rotation did).
+        n = indices.shape[0]
+        ok = jnp.ones((n,), jnp.bool_) if valid is None else jnp.asarray(valid, jnp.bool_)
+        offsets = jnp.cumsum(ok.astype(jnp.int32)) - 1
+        stamp_at = jnp.where(ok, indices, self.capacity)
+        scored_at = state.scored_at.at[stream, stamp_at].set(state.next_stamp + offsets, mode="drop")
+        return state.replace(scored_at=scored_at, next_stamp=state.next_stamp + jnp.sum(ok.astype(jnp.int32)))
+
+    def least_recently_scored(self, state: ReplayState, stream: int, k: int) -> tuple[jax.Array, jax.Array]:
+        """The ``k`` entries of stream ``stream`` whose priorities were set longest ago (inserted or
+        re-scored), oldest first: ``(indices [k] i32, valid [k] bool)``; ``valid`` is false for
+        picks beyond the stream's entries. Needs ``track_scoring``. Re-scoring these ``k`` each step
+        is the original code's ``update_oldest_priorities`` (which moved the first ``k`` entries of
+        its buffer list, the ones scored longest ago, to its end)."""
+        self._check_stream(stream)
+        if not self.track_scoring:
+            raise ValueError("least_recently_scored needs a ReplayBuffer with track_scoring=True")
+        neg, indices = jax.lax.top_k(-state.scored_at[stream], k)
+        return indices.astype(jnp.int32), -neg != NEVER_SCORED
 
     # ------------------------------------------------------------------------------ reading
 
@@ -283,12 +334,14 @@ class ReplayBuffer:
         return levels[-1][:self.capacity] / jnp.sum(levels[0])
 
     def sample_prioritized(self, state: ReplayState, key: chex.PRNGKey, batch_size: int,
-                           stream: int = 0, beta: float | jax.Array = 0.4) -> Sample:
+                           stream: int = 0, beta: float | jax.Array = 0.4, stratified: bool = True) -> Sample:
         """``batch_size`` slots drawn with ``P(i) ∝ p_i^alpha`` from stream ``stream``.
 
-        Stratified: one uniform draw in each of ``batch_size`` equal slices of the total mass, then
-        a descent of the sum tree (one vectorised step per level). IS weights
-        ``(N P(i))^-beta / max_batch (N P(j))^-beta``.
+        ``stratified``: one uniform draw in each of ``batch_size`` equal slices of the total mass;
+        else ``batch_size`` independent draws from the whole mass (i.i.d., the original code).
+        Then a descent of the sum tree (one vectorised step per level). IS weights
+        ``(N P(i))^-beta / max_batch (N P(j))^-beta``. A stream whose total mass is 0 is drawn
+        uniformly over the filled slots (weights 1).
         """
         self._check_nonempty(state)
         self._check_stream(stream)
@@ -298,7 +351,11 @@ class ReplayBuffer:
         upper = jnp.triu(jnp.ones((f, f), jnp.float32))
         levels = state.tree[stream]
         total = jnp.sum(levels[0])
-        u = (jnp.arange(batch_size) + jax.random.uniform(key, (batch_size,))) / batch_size * total
+        if stratified:
+            frac = (jnp.arange(batch_size) + jax.random.uniform(key, (batch_size,))) / batch_size
+        else:
+            frac = jax.random.uniform(key, (batch_size,))
+        u = frac * total
         node = jnp.zeros((batch_size,), jnp.int32)
         for level in levels:
             children = level.reshape(-1, f)[node]  # [B, fanout]
@@ -312,12 +369,18 @@ class ReplayBuffer:
             u = u - jnp.take_along_axis(inclusive - children, child[:, None], axis=-1)[:, 0]
             mass = jnp.take_along_axis(children, child[:, None], axis=-1)[:, 0]
             node = node * f + child.astype(jnp.int32)
-        # Only an empty buffer (no mass anywhere) can end outside the filled slots.
+        # Only a stream without mass can end outside the filled slots.
         indices = jnp.clip(node, 0, jnp.maximum(state.size - 1, 0))
+        n = jnp.maximum(state.size, 1).astype(jnp.float32)
+        # A stream with no mass at all (possible with eps = 0, e.g. the original code's clipped TD
+        # errors when every stored one is negative) is drawn uniformly until a re-score gives it
+        # mass; the original code drew its middle entry for every sample then.
+        no_mass = total <= 0
+        indices = jnp.where(no_mass, jnp.minimum((frac * n).astype(jnp.int32), jnp.maximum(state.size - 1, 0)),
+                            indices)
         # The leaf mass read during the descent, not re-read from the leaves: a later read could be
         # scheduled after a priority write and force XLA to copy the whole leaf array.
-        prob = mass / total
-        n = jnp.maximum(state.size, 1).astype(jnp.float32)
+        prob = jnp.where(no_mass, 1.0 / n, mass / total)
         log_w = -beta * jnp.log(jnp.maximum(n * prob, 1e-30))
         weights = jnp.exp(log_w - jnp.max(log_w))
         weights = jnp.where(state.size == 0, jnp.nan, weights)

@@ -70,10 +70,16 @@ EPISODES_COLUMNS = ("seed", "episode", "return", "length")
 
 def run_label(config: Config | dict[str, Any]) -> str:
     """A legend label from a config: "DDPG", "DMLAC 1-step", "DMLAC 3-step λ=0.5", with ", uniform"
-    appended when the run used uniform replay (the presets use prioritized replay, as the thesis did)."""
+    appended when the run used uniform replay (the presets use prioritized replay, as the thesis did),
+    ", original replay" for ``replay="original"``, ", thesis seeding" for ``seeding="thesis"``, and
+    "DDPG, original code's rates" for DDPG at the original code's swapped rates (actor 1e-3, critic 1e-4)."""
     c = config.to_dict() if isinstance(config, Config) else dict(config)
     algo = str(c.get("algo", "?"))
-    suffix = ", uniform" if c.get("replay") == "uniform" else ""
+    suffix = {"uniform": ", uniform", "original": ", original replay"}.get(c.get("replay"), "")
+    if c.get("seeding") == "thesis":
+        suffix += ", thesis seeding"
+    if algo == "ddpg" and (c.get("policy_lr"), c.get("critic_lr")) == (1e-3, 1e-4):
+        suffix = ", original code's rates" + suffix
     if algo != "dmlac":
         return algo.upper() + suffix
     n = int(c.get("n_step", 1))

@@ -9,7 +9,7 @@ import pytest
 
 from dmlac_jax import Config
 from dmlac_jax.agents import DMLAC, DDPG, make_agent
-from dmlac_jax.replay import Transition, example_transition
+from helpers import linear_system_replay
 
 S, A, N = 3, 1, 200
 TINY = dict(policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,), batch_size=32,
@@ -21,15 +21,7 @@ def _agent(algo, replay="prioritized", **kw):
 
 
 def _filled_replay(agent, seed=0):
-    """A buffer of N transitions of a deterministic linear system with reward -s0^2."""
-    rng = np.random.default_rng(seed)
-    s = rng.normal(size=(N, S)).astype(np.float32)
-    a = rng.uniform(-2, 2, size=(N, A)).astype(np.float32)
-    s1 = (0.9 * s + 0.1 * a).astype(np.float32)
-    r = (-s[:, 0] ** 2).astype(np.float32)
-    buf = agent.replay_buffer
-    state = buf.init(example_transition(S, A))
-    return buf.add_batch(state, Transition(s, a, r, s1, np.zeros(N, bool)))
+    return linear_system_replay(agent, N, seed, S, A)
 
 
 def _max_abs_diff(a, b):

@@ -13,6 +13,7 @@ from dmlac_jax import Config, losses, train
 from dmlac_jax.agents import MBAC, make_agent
 from dmlac_jax.models import ModelEnsemble, Normalizer, RunningStats
 from dmlac_jax.replay import Transition
+from helpers import train_interrupted_after_first_checkpoint
 
 TINY = dict(algo="mbac", env="pendulum", time_limit="standard", policy_hidden=(16,), embed_dim=16, sa_hidden=(16,),
             value_hidden=(16,), model_hidden=(16,), ensemble_size=3, horizon=2, n_step=2, batch_size=32,
@@ -336,22 +337,12 @@ def test_resets_restore_fresh_learners_and_keep_the_model():
 
 
 def test_trains_resumes_bit_exactly_and_evaluates(tmp_path, monkeypatch):
-    from dmlac_jax import checkpoint as ckpt
     from dmlac_jax.evaluation import evaluate
 
     c = Config(**TINY, total_steps=120, num_seeds=2, chunk_size=60)
     full = train(c)
     assert math.isfinite(float(full.rewards.sum())) and set(full.metrics) >= {"model_loss", "policy_loss", "alpha"}
-    real_save = ckpt.save
-
-    def save_then_crash(*args, **kwargs):
-        real_save(*args, **kwargs)
-        raise KeyboardInterrupt("simulated interruption after the first chunk")
-
-    monkeypatch.setattr(ckpt, "save", save_then_crash)
-    with pytest.raises(KeyboardInterrupt):
-        train(c, checkpoint_dir=str(tmp_path))
-    monkeypatch.setattr(ckpt, "save", real_save)
+    train_interrupted_after_first_checkpoint(c, str(tmp_path), monkeypatch)
     resumed = train(c, checkpoint_dir=str(tmp_path))
     np.testing.assert_array_equal(resumed.rewards, full.rewards)
     for a, b in zip(jax.tree.leaves(resumed.agent), jax.tree.leaves(full.agent)):

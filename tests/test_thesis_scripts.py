@@ -157,7 +157,8 @@ def test_quick_pendulum_writes_run_dirs_summary_and_figure(pendulum_out):
     run, root, _ = pendulum_out
     exp_dir = os.path.join(root, "pendulum")
     keys = [v.key for v in spec.EXPERIMENTS["pendulum"].variants]
-    assert keys == ["dmlac-1step", "dmlac-1step-uniform", "ddpg"]
+    assert keys == ["dmlac-1step", "dmlac-1step-uniform", "ddpg", "dmlac-1step-original",
+                    "dmlac-1step-thesis-seeding", "dmlac-1step-original-thesis-seeding", "ddpg-code"]
     for key in keys:
         d = os.path.join(exp_dir, key)
         assert sorted(os.listdir(d)) == sorted([*COMPACT_FILES, *PER_STEP_FILES, "runner.json"])
@@ -236,7 +237,7 @@ def test_report_redraws_every_figure_and_the_tables_from_the_compact_files(pendu
                         "--diagnostics-root", ""]) == 0
     pngs = sorted(os.path.relpath(os.path.join(d, f), root) for d, _, fs in os.walk(root) for f in fs
                   if f.endswith(".png"))
-    assert len(pngs) == 4  # the experiment's figure and one per variant
+    assert len(pngs) == 1 + len(spec.EXPERIMENTS["pendulum"].variants)  # the experiment's figure and one per variant
     for rel in pngs:  # the very figures run.py drew
         assert open(os.path.join(copy, rel), "rb").read() == open(os.path.join(root, rel), "rb").read(), rel
     # The summaries, too, come out the same from the compact files.
@@ -373,3 +374,29 @@ def test_mountaincar_extras_show_goals_and_median_trip_lengths():
     lines = report._extra_mountaincar(data)
     assert "| DDPG | 1/2 | 3, 0 | 1303, never | 73.5, — |" in lines
     assert "| DMLAC 1-step | 1/1 | 1 | 900 | — |" in lines
+
+
+def test_fidelity_tables_give_rliable_iqms_at_the_checkpoints_and_the_effects(pendulum_out, monkeypatch):
+    from scipy.stats import trim_mean
+
+    from dmlac_jax.results_io import load_run
+
+    _, root, _ = pendulum_out
+    monkeypatch.setitem(spec.FIDELITY_CHECKPOINTS, "pendulum", (20, 40, 60))
+    monkeypatch.setattr(report, "FIDELITY_REPS", 100)
+    lines = report._fidelity(spec.EXPERIMENTS["pendulum"], root)
+    text = "\n".join(lines)
+    cum = {v.key: load_run(os.path.join(root, "pendulum", v.key)).cumulative_rewards
+           for v in spec.EXPERIMENTS["pendulum"].variants}
+    row = next(line for line in lines if line.startswith("| DMLAC 1-step, original replay |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == str(SEEDS)
+    for j, t in enumerate((20, 40, 60)):
+        assert cells[2 + j].split(" [")[0] == report.fmt(trim_mean(cum["dmlac-1step-original"][:, t - 1], 0.25))
+    assert "| thesis figure 6.2, DMLAC | 5 | — | — | — |" in text  # the figure has no reading at 20-60
+    effect = next(line for line in lines if "DDPG at the original code's rates" in line)
+    d = cum["ddpg-code"][:, -1].mean() - cum["ddpg"][:, -1].mean()
+    assert f"| {report.fmt(d)} [" in effect
+    # Runs shorter than the last checkpoint are left out.
+    monkeypatch.setitem(spec.FIDELITY_CHECKPOINTS, "pendulum", (20, 61))
+    assert report._fidelity(spec.EXPERIMENTS["pendulum"], root) == []

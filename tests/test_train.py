@@ -12,6 +12,7 @@ from dmlac_jax import checkpoint as ckpt
 from dmlac_jax.replay import Transition
 from dmlac_jax.training.setup import make_components
 from dmlac_jax.training.step import store_transition
+from helpers import train_interrupted_after_first_checkpoint
 
 TINY = dict(policy_hidden=(16,), value_hidden=(16,), embed_dim=16, sa_hidden=(16,), batch_size=16,
             updates_per_step=2, learning_starts=20, replay_capacity=1_000, progress=False)
@@ -79,19 +80,7 @@ def test_cpu_vector_width_is_a_compile_option_that_keeps_the_results(pendulum_tw
 
 def test_resume_equals_uninterrupted(tmp_path, monkeypatch, pendulum_two_seeds):
     config = tiny(num_seeds=2, seed=3)
-    real_save = ckpt.save
-    calls = []
-
-    def save_then_crash(*args, **kwargs):
-        real_save(*args, **kwargs)
-        calls.append(1)
-        raise KeyboardInterrupt("simulated interruption after the first chunk")
-
-    monkeypatch.setattr(ckpt, "save", save_then_crash)
-    with pytest.raises(KeyboardInterrupt):
-        train(config, checkpoint_dir=str(tmp_path))
-    monkeypatch.setattr(ckpt, "save", real_save)
-    assert calls == [1] and ckpt.exists(str(tmp_path))
+    train_interrupted_after_first_checkpoint(config, str(tmp_path), monkeypatch)
     resumed = train(config, checkpoint_dir=str(tmp_path))
     np.testing.assert_array_equal(resumed.rewards, pendulum_two_seeds.rewards)
     chex.assert_trees_all_equal(resumed.agent, pendulum_two_seeds.agent)

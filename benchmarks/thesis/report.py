@@ -29,12 +29,15 @@ import os
 import sys
 from typing import Any
 
+import numpy as np
+
 _HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 # benchmarks/thesis is not a package: its scripts import their siblings from their own folder.
 sys.path.insert(0, _HERE)
 import spec  # noqa: E402
+import stats  # noqa: E402
 
 REPO_ROOT = os.path.dirname(os.path.dirname(_HERE))
 DEFAULT_RESULTS_ROOT = os.path.join(REPO_ROOT, "docs", "results")
@@ -228,6 +231,67 @@ EXTRAS = {"pendulum-episodic": _extra_episodic, "mountaincar": _extra_mountainca
 
 
 NOTES_FILE = "NOTES.md"
+FIDELITY_REPS = 2_000  # rliable bootstrap resamples of the fidelity tables
+
+
+def _checkpoint_returns(results_root: str, exp, steps: tuple[int, ...]) -> dict[str, np.ndarray]:
+    """``{variant key: [seeds, len(steps)]}`` cumulative rewards at ``steps`` of every finished run
+    directory of ``exp`` that reaches the last of them (from the compact curve files)."""
+    from dmlac_jax.results_io import load_run
+
+    out = {}
+    for v in exp.variants:
+        d = os.path.join(results_root, exp.name, v.key)
+        if not os.path.isfile(os.path.join(d, "summary.json")):
+            continue
+        run = load_run(d, per_step=False)
+        if run.total_steps < steps[-1]:
+            continue
+        out[v.key] = np.stack([run.cumulative_at(t) for t in steps], axis=1)
+    return out
+
+
+def _fidelity(exp, results_root: str) -> list[str]:
+    """The fidelity tables of ``exp``: rliable's IQM [95% stratified-bootstrap CI] of the cumulative
+    reward at the checkpoints beside the thesis' curve, and each setting's effect on the final one."""
+    steps = spec.FIDELITY_CHECKPOINTS.get(exp.name)
+    runs = _checkpoint_returns(results_root, exp, steps) if steps else {}
+    if not runs:
+        return []
+    from rliable import library as rly
+    from rliable import metrics
+
+    np.random.seed(0)  # rliable's bootstrap draws from numpy's global generator
+    scores = {k: r[:, None, :] for k, r in runs.items()}  # [seeds, tasks = 1, checkpoints]
+    point, ci = rly.get_interval_estimates(
+        scores, lambda x: np.array([metrics.aggregate_iqm(x[..., j]) for j in range(x.shape[-1])]),
+        reps=FIDELITY_REPS)
+    labels = {v.key: v.label for v in exp.variants}
+    rows = [[labels[k], str(r.shape[0]), *(f"{fmt(point[k][j])} [{fmt(ci[k][0][j])}, {fmt(ci[k][1][j])}]"
+                                           for j in range(len(steps)))] for k, r in runs.items()]
+    lines = ["", "Cumulative reward at the checkpoints: IQM over the seeds [95% stratified-bootstrap CI] "
+                 f"(rliable, {FIDELITY_REPS:,} resamples)" + (", beside the thesis' figure 6.2 (5-run means; "
+                                                              "its last reading is at step 2,450)"
+                                                              if exp.name == "pendulum" else "") + ":", ""]
+    if exp.name == "pendulum":
+        rows += [[f"thesis figure 6.2, {algo}", "5", *(f"≈ {fmt(curve[t])}" if t in curve else "—" for t in steps)]
+                 for algo, curve in spec.FIGURE_6_2.items()]
+    lines += _table(["variant", "seeds", *(f"{t:,}" for t in steps)], rows)
+    effects = []
+    for a, b, what in spec.FIDELITY_EFFECTS:
+        if a in runs and b in runs:
+            d, low, high = stats.difference_ci(runs[a][:, -1], runs[b][:, -1])
+            pair = {"p": (runs[a][:, None, -1], runs[b][:, None, -1])}
+            p, p_ci = rly.get_interval_estimates(pair, metrics.probability_of_improvement, reps=FIDELITY_REPS)
+            p_low, p_high = np.ravel(p_ci["p"])
+            effects.append([what, f"{labels[a]} − {labels[b]}", f"{fmt(d)} [{fmt(low)}, {fmt(high)}]",
+                            f"{float(p['p']):.2f} [{p_low:.2f}, {p_high:.2f}]"])
+    if effects:
+        lines += ["", f"Effects on the final cumulative reward (step {steps[-1]:,}): the difference of the means "
+                      "[95% percentile-bootstrap CI, each variant's seeds resampled on their own], and the "
+                      "probability that a seed of the first variant beats one of the second (rliable) [95% CI]:",
+                  "", *_table(["setting", "variants", "Δ mean", "P(first > second)"], effects)]
+    return lines
 
 
 def render(results_root: str = DEFAULT_RESULTS_ROOT, out_path: str = DEFAULT_OUT) -> str:
@@ -284,6 +348,7 @@ def render(results_root: str = DEFAULT_RESULTS_ROOT, out_path: str = DEFAULT_OUT
             sec += ["", exp.reference_note[0].upper() + exp.reference_note[1:] + "."]
         if data:
             sec += EXTRAS.get(name, lambda d: [])(data)
+            sec += _fidelity(exp, results_root)
             for note in data.get("notes", []):
                 sec += ["", f"Note: {note}."]
             for failure in data.get("failures", []):

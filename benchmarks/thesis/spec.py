@@ -32,6 +32,21 @@ DMLAC_3_UNIFORM = Variant("dmlac-3step-uniform", {"algo": "dmlac", "n_step": 3, 
 DMLAC_5_UNIFORM = Variant("dmlac-5step-uniform", {"algo": "dmlac", "n_step": 5, "lam": 0.5, "replay": "uniform"},
                           "DMLAC 5-step λ=0.5, uniform")
 
+# The original code's prioritized replay (replay="original": no rewrite of sampled priorities, the 100
+# least recently scored entries of each stream re-scored per step, max(delta, 0) at insertion, no eps,
+# the online V in the priority TD error, i.i.d. draws), the thesis' seeding protocol (one
+# environment and exploration sequence shared by every seed), both together, and DDPG at the rates the
+# original code passed its optimisers (actor 1e-3, critic 1e-4; the thesis text says the opposite).
+DMLAC_1_ORIGINAL = Variant("dmlac-1step-original", {"algo": "dmlac", "n_step": 1, "replay": "original"},
+                           "DMLAC 1-step, original replay")
+DMLAC_1_THESIS_SEEDING = Variant("dmlac-1step-thesis-seeding", {"algo": "dmlac", "n_step": 1, "seeding": "thesis"},
+                                 "DMLAC 1-step, thesis seeding")
+DMLAC_1_ORIGINAL_THESIS_SEEDING = Variant(
+    "dmlac-1step-original-thesis-seeding", {"algo": "dmlac", "n_step": 1, "replay": "original", "seeding": "thesis"},
+    "DMLAC 1-step, original replay, thesis seeding")
+DDPG_CODE = Variant("ddpg-code", {"algo": "ddpg", "policy_lr": 1e-3, "critic_lr": 1e-4}, "DDPG, original code's rates")
+FIDELITY = (DMLAC_1_ORIGINAL, DMLAC_1_THESIS_SEEDING, DMLAC_1_ORIGINAL_THESIS_SEEDING, DDPG_CODE)
+
 
 @dataclasses.dataclass(frozen=True)
 class Experiment:
@@ -49,13 +64,16 @@ class Experiment:
 
 
 EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
-    Experiment("pendulum", "Pendulum (continuing, 2,500 steps)", "Pendulum", "pendulum", 2_500, (DMLAC_1, DMLAC_1_UNIFORM, DDPG),
-               "6.2", {"dmlac-1step": -5_800.0, "dmlac-1step-uniform": -5_800.0, "ddpg": -8_000.0},
+    Experiment("pendulum", "Pendulum (continuing, 2,500 steps)", "Pendulum", "pendulum", 2_500,
+               (DMLAC_1, DMLAC_1_UNIFORM, DDPG) + FIDELITY, "6.2",
+               {"dmlac-1step": -5_800.0, "dmlac-1step-uniform": -5_800.0, "ddpg": -8_000.0,
+                **{v.key: -5_800.0 for v in FIDELITY[:3]}, "ddpg-code": -8_000.0},
                "thesis: DMLAC best ≈ −5,200, worst ≈ −6,650; DDPG ≈ −6,900 … −9,600"),
     Experiment("pendulum-episodic", "Episodic Pendulum (4,000 steps)", "Episodic Pendulum",
                "pendulum-episodic", 4_000,
-               (DMLAC_1, DMLAC_1_UNIFORM, DDPG), "6.3, 6.4",
-               {"dmlac-1step": -10_150.0, "dmlac-1step-uniform": -10_150.0, "ddpg": -12_800.0},
+               (DMLAC_1, DMLAC_1_UNIFORM, DDPG) + FIDELITY, "6.3, 6.4",
+               {"dmlac-1step": -10_150.0, "dmlac-1step-uniform": -10_150.0, "ddpg": -12_800.0,
+                **{v.key: -10_150.0 for v in FIDELITY[:3]}, "ddpg-code": -12_800.0},
                "thesis: DMLAC needed on average about 400 fewer steps than DDPG to finish the first episode"),
     Experiment("mountaincar", "MountainCarContinuous (8,000 steps)", "MountainCarContinuous",
                "mountaincar", 8_000,
@@ -91,3 +109,24 @@ TRANSFER_PHASE2_LEARNING_STARTS = 100
 GYM_EVAL_ENV = "Pendulum-v1"
 GYM_EVAL_EVERY = 1_000
 GYM_EVAL_EPISODES = 10
+
+# The fidelity comparison (the original code's replay, the thesis' seeding, both DDPGs): the
+# cumulative reward at these steps, beside the thesis' figure 6.2 curves (5-run means read off the
+# original repository's images/pendulum-reward.png; its last reading is at step 2,450), and the
+# effect of each setting as the difference of the mean final cumulative reward between two variants.
+FIDELITY_CHECKPOINTS: dict[str, tuple[int, ...]] = {"pendulum": (500, 1_000, 1_500, 2_500),
+                                                   "pendulum-episodic": (500, 1_000, 2_000, 4_000)}
+FIGURE_6_2: dict[str, dict[int, float]] = {
+    "DMLAC": {500: -3_637.0, 1_000: -5_504.0, 1_500: -5_770.0, 2_500: -5_794.0},
+    "DDPG": {500: -3_806.0, 1_000: -6_544.0, 1_500: -7_875.0, 2_500: -8_028.0},
+}
+FIDELITY_EFFECTS: tuple[tuple[str, str, str], ...] = (
+    ("dmlac-1step-original", "dmlac-1step", "the original code's replay instead of the presets'"),
+    ("dmlac-1step-thesis-seeding", "dmlac-1step", "the thesis' seeding (presets' replay)"),
+    ("dmlac-1step-original-thesis-seeding", "dmlac-1step-original", "the thesis' seeding (original replay)"),
+    ("dmlac-1step-original-thesis-seeding", "dmlac-1step", "both together"),
+    ("dmlac-1step-original", "dmlac-1step-uniform", "the original code's replay instead of uniform replay"),
+    ("ddpg-code", "ddpg", "DDPG at the original code's rates instead of the thesis text's"),
+    ("dmlac-1step", "ddpg", "DMLAC over DDPG, the presets as they are"),
+    ("dmlac-1step-original-thesis-seeding", "ddpg-code", "DMLAC over DDPG, as the original code ran both"),
+)

@@ -86,3 +86,16 @@ def summarize(x, *, n_resamples: int = DEFAULT_RESAMPLES, confidence: float = DE
     low, high = bootstrap_ci(a, "mean", n_resamples=n_resamples, confidence=confidence, seed=seed)
     return {"n": int(a.size), "mean": float(a.mean()), "iqm": iqm(a), "ci_low": low, "ci_high": high,
             "min": float(a.min()), "max": float(a.max()), "std": float(a.std())}
+
+
+def difference_ci(a, b, *, n_resamples: int = DEFAULT_RESAMPLES, confidence: float = DEFAULT_CONFIDENCE,
+                  seed: int = DEFAULT_SEED) -> tuple[float, float, float]:
+    """``(mean(a) - mean(b), low, high)``: the difference of two groups' means with a percentile
+    bootstrap interval, each group resampled on its own (independent seeds)."""
+    x, y = _as_1d(a), _as_1d(b)
+    rng = np.random.default_rng(seed)
+    dx = x[rng.integers(0, x.size, size=(n_resamples, x.size))].mean(axis=1)
+    dy = y[rng.integers(0, y.size, size=(n_resamples, y.size))].mean(axis=1)
+    alpha = (1.0 - confidence) / 2.0
+    low, high = np.quantile(dx - dy, [alpha, 1.0 - alpha])
+    return float(x.mean() - y.mean()), float(low), float(high)

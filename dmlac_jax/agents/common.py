@@ -65,14 +65,6 @@ def soft_update(net: NetState, tau: float) -> NetState:
     return net.replace(target_params=optax.incremental_update(net.params, net.target_params, tau))
 
 
-def draw(buffer: ReplayBuffer, replay_state: ReplayState, key: chex.PRNGKey, batch_size: int,
-         stream: int | None, beta: float) -> Sample:
-    """A minibatch from ``stream`` (prioritized) or uniformly when ``stream is None``."""
-    if stream is None:
-        return buffer.sample_uniform(replay_state, key, batch_size)
-    return buffer.sample_prioritized(replay_state, key, batch_size, stream=stream, beta=beta)
-
-
 def scan_updates(update_once: Callable, agent_state: Any, replay_state: ReplayState,
                  key: chex.PRNGKey, num_updates: int) -> tuple[Any, ReplayState, dict[str, jax.Array]]:
     """``num_updates`` (U) calls of ``update_once(agent, replay, key) -> (agent, replay, metrics)``
@@ -124,7 +116,8 @@ class AgentBase:
     def replay_buffer(self) -> ReplayBuffer:
         c = self.config
         return ReplayBuffer(c.replay_capacity, self.num_streams if self.prioritized else 0,
-                            c.per_alpha, c.per_eps)
+                            c.per_alpha, c.per_eps,
+                            track_scoring=self.prioritized and c.rescore_per_step > 0 and c.rescore_order == "oldest")
 
     @property
     def action_bounds(self) -> tuple[jax.Array, jax.Array]:
@@ -174,15 +167,19 @@ class AgentBase:
         of the transition itself with ``"error"`` (the original code; see :meth:`priority_errors`)."""
         if not self.prioritized or self.config.new_priority == "max":
             return None
-        errors = self.priority_errors(self.transition_errors(state, transition))
+        errors = self.priority_errors(self.transition_errors(state, transition), at_insertion=True)
         return jnp.abs(errors) + self.config.per_eps
 
-    def priority_errors(self, errors: jax.Array, stream: int | None = None) -> jax.Array:
+    def priority_errors(self, errors: jax.Array, stream: int | None = None,
+                        at_insertion: bool = False) -> jax.Array:
         """The errors whose magnitude (+ eps) becomes the priority: ``errors`` of ``stream``, or
         ``[..., num_streams]`` of every stream when ``stream is None``. With
-        ``td_priority="clipped"`` (the original code) a negative TD error ``R - V(s) < 0`` (an
-        over-estimated state) counts as 0, so that state is drawn at priority eps until rescored."""
-        if self.config.td_priority == "abs":
+        ``td_priority="clipped"`` a negative TD error ``R - V(s) < 0`` (an over-estimated state)
+        counts as 0, so that state is drawn at priority eps until rescored; with
+        ``"clipped_at_insertion"`` (the original code) only when the transition is stored
+        (``at_insertion``), while a re-score uses ``|delta|``."""
+        rule = self.config.td_priority
+        if rule == "abs" or (rule == "clipped_at_insertion" and not at_insertion):
             return errors
         if stream is None:
             is_td = jnp.arange(self.num_streams) == self.td_stream
@@ -199,6 +196,8 @@ class AgentBase:
         if not self.prioritized or k == 0:
             return replay_state
         buffer = self.replay_buffer
+        if self.config.rescore_order == "oldest":
+            return self._rescore_oldest(state, replay_state, k)
         size = jnp.maximum(replay_state.size, 1)
         indices = (jnp.asarray(t, jnp.int32) * k + jnp.arange(k, dtype=jnp.int32)) % size
         batch = jax.tree.map(lambda x: x[indices], replay_state.data)
@@ -210,13 +209,32 @@ class AgentBase:
                                                     valid=in_stream)
         return replay_state
 
+    def _rescore_oldest(self, state: Any, replay_state: ReplayState, k: int) -> ReplayState:
+        """``rescore_order="oldest"``: in each stream, re-score the ``k`` entries whose priorities
+        were set longest ago (:meth:`ReplayBuffer.least_recently_scored`), as the original code's
+        ``update_oldest_priorities`` did for each of its buffers."""
+        buffer = self.replay_buffer
+        for stream in range(self.num_streams):
+            indices, valid = buffer.least_recently_scored(replay_state, stream, k)
+            batch = jax.tree.map(lambda x: x[indices], replay_state.data)
+            errors = jax.vmap(lambda tr: self.transition_errors(state, tr))(batch)[:, stream]
+            replay_state = buffer.update_priorities(replay_state, stream, indices,
+                                                    self.priority_errors(errors, stream), valid=valid)
+        return replay_state
+
     def _draw(self, replay_state: ReplayState, key: chex.PRNGKey, stream: int) -> Sample:
-        return draw(self.replay_buffer, replay_state, key, self.config.batch_size,
-                    stream if self.prioritized else None, self.config.per_beta)
+        """A minibatch from ``stream`` (prioritized replay), or drawn uniformly."""
+        c = self.config
+        if not self.prioritized:
+            return self.replay_buffer.sample_uniform(replay_state, key, c.batch_size)
+        return self.replay_buffer.sample_prioritized(replay_state, key, c.batch_size, stream=stream,
+                                                     beta=c.per_beta, stratified=c.per_draw == "stratified")
 
     def _write_priorities(self, replay_state: ReplayState, stream: int, indices: jax.Array,
                           errors: jax.Array) -> ReplayState:
-        if not self.prioritized:
+        """Rewrite a sampled minibatch's priorities from its update's errors (unless
+        ``rewrite_sampled`` is off: the original code left them until re-scored)."""
+        if not self.prioritized or not self.config.rewrite_sampled:
             return replay_state
         return self.replay_buffer.update_priorities(replay_state, stream, indices,
                                                     self.priority_errors(errors, stream))

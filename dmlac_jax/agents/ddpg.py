@@ -50,14 +50,18 @@ class DDPG(AgentBase):
     stores_absorbing = False  # its critic target masks terminal states instead
 
     def transition_errors(self, state: DDPGState, transition: Transition) -> jax.Array:
-        """``[1]``: the TD error ``y - Q(s, a)`` of one unbatched transition (eq. 3.14)."""
+        """``[1]``: the TD error ``y - Q(s, a)`` of one unbatched transition (eq. 3.14), or with
+        ``priority_td="original"`` the original code's ``r + gamma Q'(s', mu'(s')) - Q'(s, a)``
+        (the target Q in both terms, and no terminal mask)."""
         nets = self.networks
+        original = self.config.priority_td == "original"
         b = jax.tree.map(lambda x: jnp.asarray(x)[None], transition)
+        terminated = jnp.zeros_like(b.terminated) if original else b.terminated
         targets = losses.ddpg_critic_targets(
-            state.policy.target_params, state.q.target_params, b.reward, b.next_obs, b.terminated,
+            state.policy.target_params, state.q.target_params, b.reward, b.next_obs, terminated,
             self.config.discount, policy_apply=nets["policy"].apply, q_apply=nets["q"].apply)
-        _, td_error = losses.ddpg_critic_loss(state.q.params, b.obs, b.action, targets,
-                                              q_apply=nets["q"].apply)
+        _, td_error = losses.ddpg_critic_loss(state.q.target_params if original else state.q.params,
+                                              b.obs, b.action, targets, q_apply=nets["q"].apply)
         return td_error
 
     def update_once(self, state: DDPGState, replay_state: ReplayState,

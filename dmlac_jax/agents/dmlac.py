@@ -70,7 +70,10 @@ class DMLAC(AgentBase):
 
     def transition_errors(self, state: DMLACState, transition: Transition) -> jax.Array:
         """``[num_streams]`` errors of one unbatched transition under the current networks, in the
-        streams' own measures: ``||M_T(s,a) - s'||^2``, ``(M_r(s,a) - r)^2``, ``R~^lam - V(s)``."""
+        streams' own measures: ``||M_T(s,a) - s'||^2``, ``(M_r(s,a) - r)^2``, ``R~^lam - V(s)``
+        (the value update's own target, eqs. 4.9-4.11, with the target V), or with
+        ``priority_td="original"`` the original code's one-step ``M_r(s, mu'(s)) +
+        gamma V(M_T(s, mu'(s))) - V(s)`` with the online V."""
         c, nets = self.config, self.networks
         apply = {name: net.apply for name, net in nets.items()}
         b = jax.tree.map(lambda x: jnp.asarray(x)[None], transition)
@@ -78,9 +81,11 @@ class DMLAC(AgentBase):
                                                     transition_apply=apply["transition"])
         _, reward_err = losses.reward_model_loss(state.reward.params, b.obs, b.action, b.reward,
                                                  reward_apply=apply["reward"])
+        original = c.priority_td == "original"
         targets = losses.dmlac_value_targets(
             state.policy.target_params, state.transition.params, state.reward.params,
-            state.value.target_params, b.obs, c.discount, c.lam, c.n_step, policy_apply=apply["policy"],
+            state.value.params if original else state.value.target_params, b.obs, c.discount, c.lam,
+            1 if original else c.n_step, policy_apply=apply["policy"],
             transition_apply=apply["transition"], reward_apply=apply["reward"], value_apply=apply["value"])
         _, td_error = losses.value_loss(state.value.params, b.obs, targets, value_apply=apply["value"])
         return jnp.stack([model_err[0], reward_err[0], td_error[0]])

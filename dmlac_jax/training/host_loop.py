@@ -27,12 +27,14 @@ from dmlac_jax.training.step import act_step, learn_then_act
 def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
                     resume: bool, sweep: Sweep | None = None) -> TrainResult:
     """Train on the Gymnasium env ``config.env``; seed ``i`` steps env ``i`` seeded ``seed + i``
-    (a sweep's member ``i``: ``seed + i % seeds_per_point``).
+    (a sweep's member ``i``: ``seed + i % seeds_per_point``; every env ``seed`` under
+    ``seeding="thesis"``).
 
     A resumed run restores the learners (agent, replay, exploration, RNG) and the logs; the
     Gymnasium environments themselves are restarted from a new episode.
     """
-    envs = [build_gym_env(config, seed=config.seed + int(i)) for i in seed_offsets(config, sweep)]
+    offsets = [0] * config.num_seeds if config.seeding == "thesis" else seed_offsets(config, sweep)
+    envs = [build_gym_env(config, seed=config.seed + int(i)) for i in offsets]
     try:
         return _train(config, init, envs, checkpoint_dir, resume, sweep)
     finally:

@@ -83,27 +83,48 @@ def seed_keys(config: Config, sweep: Sweep | None = None) -> jax.Array:
     return jnp.stack(keys)
 
 
+_SHARED_BRANCH = 0x7E5  # fold_in tag of the shared keys (any constant no seed key uses)
+
+
+def shared_keys(config: Config) -> tuple[jax.Array, jax.Array]:
+    """``(env_key, explore_key)`` that every seed shares under ``seeding="thesis"``: from
+    ``PRNGKey(seed)`` (folded with ``step_offset`` as :func:`seed_keys`), on a branch of its own,
+    so they are no seed's initialisation or minibatch keys."""
+    base = jax.random.PRNGKey(config.seed)
+    if config.step_offset:
+        base = jax.random.fold_in(base, config.step_offset)
+    env_key, explore_key = jax.random.split(jax.random.fold_in(base, _SHARED_BRANCH))
+    return env_key, explore_key
+
+
 def init_learner(parts: Components, seed_key: jax.Array, agent_state: Any | None = None,
                  hypers: dict[str, jax.Array] | None = None) -> Learner:
     """A fresh learner for one seed; ``agent_state`` (transfer) keeps networks, Adam and targets;
-    ``hypers``: a sweep member's swept values (``{field: []}``)."""
+    ``hypers``: a sweep member's swept values (``{field: []}``). Under ``seeding="thesis"`` its
+    exploration gets the shared key chain (:func:`shared_keys`)."""
     k_agent, key = jax.random.split(seed_key)
     parts = with_hypers(parts, hypers)
     agent = parts.agent
     if agent_state is None:
         agent_state = agent.init(k_agent)
     replay = agent.replay_buffer.init(example_transition(agent.obs_dim, len(agent.action_low)))
-    return Learner(agent=agent_state, replay=replay, explore=parts.exploration.init(), key=key,
-                   hypers=dict(hypers or {}))
+    explore = parts.exploration.init()
+    if parts.config.seeding == "thesis":
+        explore = explore.replace(key=shared_keys(parts.config)[1])
+    return Learner(agent=agent_state, replay=replay, explore=explore, key=key, hypers=dict(hypers or {}))
 
 
 def init_loop_state(parts: Components, env: JaxEnv, key: jax.Array, agent_state: Any = None,
                     hypers: dict[str, jax.Array] | None = None) -> LoopState:
-    """The initial per-seed loop state: a fresh learner and a reset environment."""
+    """The initial per-seed loop state: a fresh learner and a reset environment (under
+    ``seeding="thesis"`` reset, and later stepped, from the shared env key chain)."""
     k_learner, k_env = jax.random.split(key)
     learner = init_learner(parts, k_learner, agent_state, hypers)
+    env_key = None
+    if parts.config.seeding == "thesis":
+        env_key, k_env = jax.random.split(shared_keys(parts.config)[0])
     env_state, obs = env.reset(k_env)
-    return LoopState(learner, env_state, obs, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32))
+    return LoopState(learner, env_state, obs, jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32), env_key)
 
 
 def learner_keys(config: Config, sweep: Sweep | None = None) -> jax.Array:

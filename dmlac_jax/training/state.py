@@ -46,6 +46,9 @@ class LoopState:
     obs: jax.Array  # [S]
     episode_return: jax.Array  # []
     episode_length: jax.Array  # [] i32
+    # The environment's own key chain when every seed's environment draws the same random numbers
+    # (Config.seeding="thesis"); None: the environment draws from the learner's key.
+    env_key: jax.Array | None = None
 
 
 class StepLog(NamedTuple):

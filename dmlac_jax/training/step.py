@@ -26,9 +26,12 @@ def act_step(parts: Components, learner: Learner, obs: jax.Array,
     """The executed action ``[A]`` for ``obs [S]`` at step ``t`` (the agent's behaviour action:
     greedy, or a sample of a stochastic policy; then exploration)."""
     parts = with_hypers(parts, learner.hypers)
-    key, k_act = jax.random.split(learner.key)
+    shared = learner.explore.key is not None  # seeding="thesis": the same draws for every seed
+    key, k_act = jax.random.split(learner.explore.key if shared else learner.key)
     behaviour = parts.agent.behaviour_action(learner.agent, obs, k_act)
     action, explore = parts.exploration.select(learner.explore, k_act, behaviour, t)
+    if shared:
+        return action, learner.replace(explore=explore.replace(key=key))
     return action, learner.replace(explore=explore, key=key)
 
 
@@ -62,8 +65,12 @@ def store_transition(parts: Components, agent_state: Any, replay: ReplayState, t
         # A new transition at the running maximum leaves that maximum unchanged, so the absorbing
         # rows see the same maxima as when they were stored after it.
         first = replay.max_priority if own is None else own
-        priorities = jnp.concatenate(
-            [first[None], jnp.broadcast_to(agent.absorbing_priorities(replay), (k, buffer.num_streams))])
+        absorbing_p = agent.absorbing_priorities(replay)
+        priorities = jnp.concatenate([first[None], jnp.broadcast_to(absorbing_p, (k, buffer.num_streams))])
+        if buffer.track_scoring:  # absorbing rows stay out of the streams they enter at priority 0
+            in_stream = jnp.concatenate([jnp.ones((1, buffer.num_streams), jnp.bool_),
+                                         jnp.broadcast_to(absorbing_p > 0, (k, buffer.num_streams))])
+            return buffer.add_batch(replay, rows, valid=valid, priorities=priorities, in_stream=in_stream)
     return buffer.add_batch(replay, rows, valid=valid, priorities=priorities)
 
 
@@ -113,7 +120,12 @@ def env_step(parts: Components, env: JaxEnv, state: LoopState, t: jax.Array) -> 
     """One step of the pure-JAX loop for one seed (act, step, learn, reset on episode end)."""
     learner = state.learner
     action, learner = act_step(parts, learner, state.obs, t)
-    key, k_env, k_reset = jax.random.split(learner.key, 3)
+    env_key = state.env_key
+    if env_key is None:
+        key, k_env, k_reset = jax.random.split(learner.key, 3)
+    else:  # seeding="thesis": the environment's own chain, the same for every seed
+        key = learner.key
+        env_key, k_env, k_reset = jax.random.split(env_key, 3)
     env_state, ts = env.step(state.env_state, action, k_env)
     transition = Transition(state.obs, action, ts.reward, ts.obs, ts.terminated)
     done = ts.terminated | ts.truncated
@@ -132,7 +144,7 @@ def env_step(parts: Components, env: JaxEnv, state: LoopState, t: jax.Array) -> 
     new_state = LoopState(
         learner=learner, env_state=env_state, obs=jnp.where(done, reset_obs, ts.obs),
         episode_return=jnp.where(done, 0.0, episode_return),
-        episode_length=jnp.where(done, 0, episode_length))
+        episode_length=jnp.where(done, 0, episode_length), env_key=env_key)
     return new_state, log
 
 
