@@ -101,6 +101,10 @@ class Config:
     # The warm-up actions also continue until this many episodes have ended (learning still starts
     # at learning_starts): MountainCar's "OU noise for one episode" (thesis section 6.2.2) is 1.
     warmup_episodes: int = 0
+    # ... and until this many episodes have ended in a terminal state (truncations do not count):
+    # MountainCar's goal, which an OU warm-up episode reaches within Gymnasium's 999 steps in about
+    # one seed of three (docs/STANDARD.md).
+    warmup_terminations: int = 0
     epsilon_degree: float = 4.0
     epsilon_horizon: int | None = None  # T of eps_t = ((T - t)/T)^degree; None: total_steps + step_offset
     step_offset: int = 0  # global step of this run's first step (continuing a schedule)
@@ -316,7 +320,8 @@ def validate(c: Config) -> None:
              "must be a positive integer")
     _require(c.eval_every is None or eval_env_id(c) is not None, "eval_env", c.eval_env,
              f"is needed with eval_every for env {c.env!r} (no Gymnasium counterpart is known)")
-    for name in ("seed", "learning_starts", "absorbing_transitions", "step_offset", "warmup_episodes"):
+    for name in ("seed", "learning_starts", "absorbing_transitions", "step_offset", "warmup_episodes",
+                 "warmup_terminations"):
         v = getattr(c, name)
         _require(is_int(v) and v >= 0, name, v, "must be a non-negative integer")
     _require(c.learning_starts >= 1, "learning_starts", c.learning_starts,
@@ -339,8 +344,23 @@ def validate(c: Config) -> None:
                           ("rescore_order", RESCORE_ORDERS), ("seeding", SEEDINGS)):
         _require(getattr(c, name) in options, name, getattr(c, name), f"must be one of {options}")
     _require(isinstance(c.rewrite_sampled, bool), "rewrite_sampled", c.rewrite_sampled, "must be a bool")
+    _require(c.replay != "original" or c.algo in ("dmlac", "ddpg"), "replay", c.replay,
+             f"'original' is the thesis code's replay of DMLAC and DDPG; algo={c.algo!r} has none")
     _require(c.priority_td == "update" or c.algo in ("dmlac", "ddpg"), "priority_td", c.priority_td,
              f"'original' is the thesis code's TD error of DMLAC and DDPG; algo={c.algo!r} has none")
+    # Without scoring stamps the window tells a stream's members by their mass, so an entry that a
+    # clipped TD error put at priority exactly 0 (per_eps=0) would never be re-scored.
+    _require(not (c.rescore_per_step and c.rescore_order == "window" and c.per_eps == 0
+                  and c.td_priority != "abs"), "rescore_order", c.rescore_order,
+             "'window' cannot re-score entries at priority 0 (per_eps=0 with a clipped td_priority); use 'oldest'")
+    if c.rescore_per_step and c.rescore_order == "oldest":
+        # Upper bound of the scoring stamps a run gives out (int32): per step the stored rows, each
+        # stream's re-scored entries and, when rewritten, every update's minibatch in each stream.
+        per_step = (1 + c.absorbing_transitions + 3 * c.rescore_per_step
+                    + (3 * c.batch_size * c.updates_per_step if c.rewrite_sampled else 0))
+        _require(per_step * c.total_steps < 2**31 - 1, "rescore_order", c.rescore_order,
+                 f"'oldest' stamps every priority write with an int32, and {c.total_steps} steps of up to "
+                 f"{per_step} writes each would overflow it; use rewrite_sampled=False or fewer steps")
     _require(is_int(c.rescore_per_step) and 0 <= c.rescore_per_step <= c.replay_capacity, "rescore_per_step",
              c.rescore_per_step, f"must be an integer in [0, replay_capacity={c.replay_capacity}]")
     _require(is_num(c.per_alpha) and c.per_alpha >= 0, "per_alpha", c.per_alpha, "must be >= 0")

@@ -7,7 +7,9 @@ training scan and under ``vmap`` over seeds. Executed actions are always clipped
 Before ``warmup_steps`` the agent does not act: actions are uniform random in the box (the thesis'
 "random actions before learning starts") or, with ``warmup="ou"``, the OU noise itself. With
 ``warmup_episodes = N`` the warm-up actions continue until N episodes have ended, however long
-that takes (MountainCar: "OU noise for one episode", thesis section 6.2.2).
+that takes (MountainCar: "OU noise for one episode", thesis section 6.2.2); with
+``warmup_terminations = N`` until N episodes have ended in a terminal state (MountainCar: reached
+the goal), truncations not counting.
 """
 
 from __future__ import annotations
@@ -29,11 +31,13 @@ class ExplorationState:
     """``ou [A] f32``: the Ornstein-Uhlenbeck process value (starts at ``mu``); ``episodes [] i32``:
     how many episodes have ended (for ``warmup_episodes``); ``key``: the exploration's own key
     chain when every seed explores with the same random numbers (``Config.seeding="thesis"``),
-    else ``None`` (exploration then draws from the learner's key)."""
+    else ``None`` (exploration then draws from the learner's key); ``terminations``: how many
+    episodes have ended in a terminal state (only with ``warmup_terminations``, else ``None``)."""
 
     ou: jax.Array
     episodes: jax.Array
     key: jax.Array | None = None
+    terminations: jax.Array | None = None  # [] i32 episodes ended by termination (warmup_terminations > 0)
 
 
 def polynomial_epsilon(t: jax.Array, horizon: int | jax.Array, degree: float) -> jax.Array:
@@ -58,6 +62,7 @@ class Exploration:
     kind: str = "epsilon_greedy"
     warmup_steps: int = 0
     warmup_episodes: int = 0  # the warm-up also lasts until this many episodes have ended
+    warmup_terminations: int = 0  # ... and until this many have ended in a terminal state
     warmup: str = "uniform"
     epsilon_horizon: int = 1
     epsilon_degree: float = 4.0
@@ -75,6 +80,8 @@ class Exploration:
             raise ValueError(f"unknown warmup {self.warmup!r}; expected one of {WARMUPS}")
         if self.warmup_episodes < 0:
             raise ValueError(f"warmup_episodes must be >= 0, got {self.warmup_episodes}")
+        if self.warmup_terminations < 0:
+            raise ValueError(f"warmup_terminations must be >= 0, got {self.warmup_terminations}")
         if self.epsilon_horizon < 1:
             raise ValueError(f"epsilon_horizon must be >= 1, got {self.epsilon_horizon}")
 
@@ -88,12 +95,18 @@ class Exploration:
 
     def init(self) -> ExplorationState:
         return ExplorationState(ou=jnp.full((len(self.action_low),), self.ou_mu, jnp.float32),
-                                episodes=jnp.zeros((), jnp.int32))
+                                episodes=jnp.zeros((), jnp.int32),
+                                terminations=jnp.zeros((), jnp.int32) if self.warmup_terminations else None)
 
-    def reset(self, state: ExplorationState, done: jax.Array) -> ExplorationState:
-        """Restart the OU process at ``mu`` where an episode ended (``done [] bool``) and count it."""
-        return state.replace(ou=jnp.where(done, self.ou_mu, state.ou),
-                             episodes=state.episodes + jnp.asarray(done, jnp.int32))
+    def reset(self, state: ExplorationState, done: jax.Array,
+              terminated: jax.Array | None = None) -> ExplorationState:
+        """Restart the OU process at ``mu`` where an episode ended (``done [] bool``) and count it
+        (and, with ``warmup_terminations``, count a ``terminated [] bool`` ending too)."""
+        state = state.replace(ou=jnp.where(done, self.ou_mu, state.ou),
+                              episodes=state.episodes + jnp.asarray(done, jnp.int32))
+        if state.terminations is not None and terminated is not None:
+            state = state.replace(terminations=state.terminations + jnp.asarray(done & terminated, jnp.int32))
+        return state
 
     def epsilon(self, t: jax.Array) -> jax.Array:
         return polynomial_epsilon(t + self.step_offset, self.epsilon_horizon, self.epsilon_degree)
@@ -120,5 +133,7 @@ class Exploration:
 
         warmup_action = ou if self.warmup == "ou" else uniform
         warming_up = (t < self.warmup_steps) | (state.episodes < self.warmup_episodes)
+        if state.terminations is not None:
+            warming_up = warming_up | (state.terminations < self.warmup_terminations)
         action = jnp.where(warming_up, warmup_action, action)
         return jnp.clip(action, low, high), state.replace(ou=ou)

@@ -341,7 +341,7 @@ class ReplayBuffer:
         else ``batch_size`` independent draws from the whole mass (i.i.d., the original code).
         Then a descent of the sum tree (one vectorised step per level). IS weights
         ``(N P(i))^-beta / max_batch (N P(j))^-beta``. A stream whose total mass is 0 is drawn
-        uniformly over the filled slots (weights 1).
+        uniformly over the filled slots (with ``track_scoring``, over the stream's members), weights 1.
         """
         self._check_nonempty(state)
         self._check_stream(stream)
@@ -376,11 +376,19 @@ class ReplayBuffer:
         # errors when every stored one is negative) is drawn uniformly until a re-score gives it
         # mass; the original code drew its middle entry for every sample then.
         no_mass = total <= 0
-        indices = jnp.where(no_mass, jnp.minimum((frac * n).astype(jnp.int32), jnp.maximum(state.size - 1, 0)),
-                            indices)
+        if self.track_scoring:  # uniform over the stream's members (not rows kept out of it)
+            members = (state.scored_at[stream] != NEVER_SCORED).astype(jnp.int32)
+            count = jnp.maximum(jnp.sum(members), 1)
+            rank = jnp.minimum((frac * count).astype(jnp.int32), count - 1)
+            uniform = jnp.searchsorted(jnp.cumsum(members), rank, side="right").astype(jnp.int32)
+            uniform_prob = 1.0 / count.astype(jnp.float32)
+        else:
+            uniform = (frac * n).astype(jnp.int32)
+            uniform_prob = 1.0 / n
+        indices = jnp.where(no_mass, jnp.minimum(uniform, jnp.maximum(state.size - 1, 0)), indices)
         # The leaf mass read during the descent, not re-read from the leaves: a later read could be
         # scheduled after a priority write and force XLA to copy the whole leaf array.
-        prob = jnp.where(no_mass, 1.0 / n, mass / total)
+        prob = jnp.where(no_mass, uniform_prob, mass / total)
         log_w = -beta * jnp.log(jnp.maximum(n * prob, 1e-30))
         weights = jnp.exp(log_w - jnp.max(log_w))
         weights = jnp.where(state.size == 0, jnp.nan, weights)

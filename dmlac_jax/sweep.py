@@ -22,7 +22,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from dmlac_jax.config import Config
+from dmlac_jax.config import ORIGINAL_REPLAY, Config
 
 ALL_ALGOS = ("dmlac", "ddpg", "sac", "mbac")
 
@@ -70,6 +70,9 @@ def _check_values(config: Config, field: str, values: Any) -> None:
             f"sweep: Config.{field} cannot be swept in one compiled program (it changes a shape or "
             f"the program's structure, or is not a number); sweepable fields: {sorted(SWEEPABLE)}. "
             f"Run one train() per value of {field} instead.")
+    if config.replay == "original" and field in ORIGINAL_REPLAY:
+        raise ValueError(f"sweep: Config.{field} is fixed by replay='original' (the original code's scheme); "
+                         "sweep it with replay='prioritized'")
     if not _reads(config, field):
         raise ValueError(f"sweep: Config.{field} has no effect on this run (algo={config.algo!r}, "
                          f"n_step={config.n_step}, horizon={config.horizon}, replay={config.effective_replay!r}, "

@@ -317,6 +317,29 @@ def test_warmup_lasts_until_the_given_number_of_episodes_has_ended():
     np.testing.assert_array_equal(np.asarray(out.episodes), [1, 0, 1])
 
 
+
+def test_warmup_terminations_lasts_until_an_episode_ends_in_a_terminal_state():
+    """warmup_terminations=1: a truncated episode does not end the warm-up, a terminated one does;
+    off (0), the state carries no counter."""
+    e = expl(kind="none", warmup_steps=5, warmup="ou", warmup_episodes=1, warmup_terminations=1, ou_sigma=0.6)
+    s = e.init()
+    key = jax.random.PRNGKey(1)
+    greedy = np.array([0.3, -0.2], np.float32)
+    s = e.reset(s, np.bool_(True), np.bool_(False))  # truncated: one episode, no termination
+    assert int(s.episodes) == 1 and int(s.terminations) == 0
+    a, s1 = _select(e, s, key, greedy, np.int32(5000))
+    np.testing.assert_allclose(np.asarray(a), np.clip(np.asarray(s1.ou), LOW_NP, HIGH_NP), rtol=1e-6)
+    s2 = e.reset(s1, np.bool_(False), np.bool_(False))
+    assert int(s2.terminations) == 0
+    s3 = e.reset(s2, np.bool_(True), np.bool_(True))  # the goal: the warm-up is over
+    assert int(s3.terminations) == 1
+    a, _ = _select(e, s3, key, greedy, np.int32(5001))
+    np.testing.assert_array_equal(np.asarray(a), np.clip(greedy, LOW_NP, HIGH_NP))
+    assert expl(kind="none").init().terminations is None
+    with pytest.raises(ValueError, match="warmup_terminations"):
+        expl(warmup_terminations=-1)
+
+
 # ------------------------------------------------------------------------------ gaussian / none
 
 

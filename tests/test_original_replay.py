@@ -189,7 +189,9 @@ def test_ddpg_original_td_uses_the_target_q_in_both_terms():
 def test_least_recently_scored_follows_the_original_buffers_rotation():
     """A Python model of the original buffers (a list per stream: a new entry is appended, a
     re-score moves the first k to the end) against least_recently_scored, stream by stream; stream 1
-    leaves some rows out (DMLAC's absorbing transitions in its value stream); the ring wraps."""
+    leaves some rows out (DMLAC's absorbing transitions in its value stream). Once the ring wraps,
+    the model follows this library (an overwritten slot becomes the newest entry), not the
+    original, which dropped the front of its list; the thesis' runs never filled their buffers."""
     cap, k = 40, 6
     buf = ReplayBuffer(cap, num_streams=2, alpha=1.0, eps=0.0, track_scoring=True)
     state = buf.init(example_transition(S, A))
@@ -228,13 +230,50 @@ def test_original_replay_trains_with_absorbing_transitions_and_rescores_every_st
     result = train(config)
     assert np.isfinite(result.rewards).all() and np.isfinite(result.metrics["value_loss"][:, 40:]).all()
     replay = result.state.replay
-    # 100 entries re-scored per stream per step after learning starts: every stored entry of each
-    # stream has been scored since it was stored, and the stamps are distinct within a stream.
+    never = np.iinfo(np.int32).max
+    terminated = np.asarray(replay.data.terminated)
     for seed in range(2):
+        stored = np.arange(int(replay.size[seed]))
+        absorbing = stored[terminated[seed, stored] & (np.asarray(replay.data.reward)[seed, stored] == 0)
+                           & np.all(np.asarray(replay.data.obs)[seed, stored] == np.asarray(replay.data.next_obs)[seed, stored], axis=1)]
         for stream in range(3):
-            stamps = np.asarray(replay.scored_at)[seed, stream]
-            stored = stamps[stamps != np.iinfo(np.int32).max]
-            assert len(np.unique(stored)) == len(stored) > 100
+            stamps = np.asarray(replay.scored_at)[seed, stream, stored]
+            members = stored if stream < 2 else np.setdiff1d(stored, absorbing)
+            # Absorbing rows are members of the model streams only; every member was re-scored
+            # after learning started (100 per stream and step), well after it was stored.
+            assert np.all(stamps[members] != never) and (stream < 2 or np.all(stamps[absorbing] == never))
+            assert len(np.unique(stamps[members])) == len(members)
+            assert int(np.min(stamps[members])) > int(replay.size[seed])
+
+
+def test_absorbing_rows_stay_out_of_the_value_stream_and_a_massless_stream_draws_its_members_only():
+    from dmlac_jax.training.step import store_transition
+
+    config = Config(env="pendulum-episodic", replay="original", absorbing_transitions=3, **TINY)
+    parts = make_components(config, S, np.array([-2.0]), np.array([2.0]))
+    agent = parts.agent
+    state = agent.init(jax.random.PRNGKey(0))
+    replay = agent.replay_buffer.init(example_transition(S, A))
+    never = np.iinfo(np.int32).max
+    store = jax.jit(lambda r, tr, k: store_transition(parts, state, r, tr, k))
+    for i, terminal in enumerate([False, True, False]):
+        tr = Transition(jnp.full((S,), 0.1 * i), jnp.zeros((A,)), jnp.float32(-1.0), jnp.full((S,), 0.1 * i + 0.05),
+                        jnp.bool_(terminal))
+        replay = store(replay, tr, jax.random.PRNGKey(i))
+    assert int(replay.size) == 6  # three transitions, three absorbing rows after the terminal one
+    stamps = np.asarray(replay.scored_at)[:, :6]
+    real, absorbing = [0, 1, 5], [2, 3, 4]
+    assert np.all(stamps[:2] != never) and np.all(stamps[2, real] != never) and np.all(stamps[2, absorbing] == never)
+    np.testing.assert_array_equal(np.argsort(stamps[0]), np.arange(6))  # stamped in the order stored
+    for stream in (0, 1):  # the original stored absorbing rows at priority 1 in the model streams
+        np.testing.assert_array_equal(np.asarray(replay.tree[stream][-1])[absorbing], 1.0)
+    np.testing.assert_array_equal(np.asarray(replay.tree[2][-1])[absorbing], 0.0)
+    # With every value-stream priority 0 the draw is uniform over the three real transitions.
+    buf = agent.replay_buffer
+    empty = buf.update_priorities(replay, 2, jnp.array(real), jnp.zeros(3))
+    sample = jax.jit(lambda k: buf.sample_prioritized(empty, k, 300, 2, 0.0, stratified=False))(jax.random.PRNGKey(4))
+    counts = np.bincount(np.asarray(sample.indices), minlength=6)
+    assert counts[absorbing].sum() == 0 and np.all(counts[real] > 60)
 
 
 # ------------------------------------------------------------------------------ seeding
@@ -263,6 +302,35 @@ def test_thesis_seeding_shares_the_environment_and_exploration_keys_but_not_the_
     assert independent.env_key is None and independent.learner.explore.key is None
 
 
+def test_thesis_seeding_starts_every_seeds_nth_episode_from_the_same_state_whenever_it_ends():
+    """Two seeds whose first episodes end at different steps (their time-limit counters set apart)
+    start their second episodes from the same state; a seed on its third episode does not."""
+    from dmlac_jax.training.step import env_step
+
+    config = Config(env="pendulum", seeding="thesis", time_limit="standard", num_seeds=3, **TINY)
+    env = build_env(config)
+    parts = make_components(config, env.spec.obs_dim, env.spec.action_low, env.spec.action_high)
+    states = jax.vmap(lambda k: init_loop_state(parts, env, k))(seed_keys(config))
+    limit = 200
+    # Seed 0 ends its episode after 1 more step, seed 1 after 8 (7 steps later); seed 2 is on
+    # its second episode already.
+    states = states.replace(env_state=states.env_state._replace(t=jnp.array([limit - 1, limit - 8, limit - 1])))
+    explore = states.learner.explore
+    states = states.replace(learner=states.learner.replace(explore=explore.replace(episodes=jnp.array([0, 0, 1]))))
+    step = jax.jit(lambda s, t: env_step(parts, env, s, t)[0])
+    one = jax.tree.map(lambda x: x[0], states)
+    after = []
+    for i, steps in ((0, 1), (1, 8), (2, 1)):
+        s = jax.tree.map(lambda x: x[i], states)
+        for t in range(steps):
+            s = step(s, jnp.int32(t))
+        after.append(s)
+    assert all(int(a.episode_length) == 0 for a in after)  # every one truncated and reset
+    np.testing.assert_array_equal(np.asarray(after[0].obs), np.asarray(after[1].obs))
+    assert not np.array_equal(np.asarray(after[0].obs), np.asarray(after[2].obs))
+    assert not np.array_equal(np.asarray(after[0].obs), np.asarray(one.obs))
+
+
 @pytest.mark.parametrize("env", ["pendulum", "Pendulum-v1"])
 def test_thesis_seeding_gives_every_seed_one_warm_up_trajectory(env):
     """Both env paths: the seeds' warm-up steps (random actions, before learning starts) are
@@ -289,10 +357,24 @@ def test_original_replay_with_thesis_seeding_resumes_bit_exactly(env, tmp_path, 
     whole = train(config)
     train_interrupted_after_first_checkpoint(config, str(tmp_path), monkeypatch)
     resumed = train(config, checkpoint_dir=str(tmp_path))
-    if env == "pendulum-episodic":  # the Gymnasium env restarts an episode on resume
+    if env == "pendulum-episodic":
         np.testing.assert_array_equal(resumed.rewards, whole.rewards)
         chex.assert_trees_all_equal(resumed.state, whole.state)
-    else:  # its transitions differ after the restart; the order of scoring and the key chains do not
+    else:  # the Gymnasium env restarts an episode on resume, so its transitions differ after it;
+        # the order of scoring and the exploration's key chain do not
         for get in (lambda s: s.replay.scored_at, lambda s: s.replay.next_stamp, lambda s: s.explore.key):
             np.testing.assert_array_equal(np.asarray(get(resumed.state)), np.asarray(get(whole.state)))
         assert not np.array_equal(resumed.rewards[:, 60:], whole.rewards[:, 60:])
+
+
+def test_sweeping_a_field_the_original_replay_fixes_and_unsafe_rescoring_are_refused():
+    from dmlac_jax.sweep import Sweep
+
+    with pytest.raises(ValueError, match=r"Config\.per_eps is fixed by replay='original'"):
+        Sweep.build(Config(replay="original", num_seeds=2), {"per_eps": [0.0, 1e-6]})
+    with pytest.raises(ValueError, match=r"Config\.rescore_order='window'.*priority 0"):
+        Config(replay="prioritized", per_eps=0.0, td_priority="clipped_at_insertion", rescore_per_step=10)
+    with pytest.raises(ValueError, match=r"Config\.rescore_order='oldest'.*overflow"):
+        Config(replay="prioritized", rescore_per_step=100, rescore_order="oldest", total_steps=1_000_000)
+    with pytest.raises(ValueError, match=r"Config\.replay='original'.*algo='sac'"):
+        Config(algo="sac", replay="original")

@@ -393,10 +393,13 @@ def test_fidelity_tables_give_rliable_iqms_at_the_checkpoints_and_the_effects(pe
     assert cells[1] == str(SEEDS)
     for j, t in enumerate((20, 40, 60)):
         assert cells[2 + j].split(" [")[0] == report.fmt(trim_mean(cum["dmlac-1step-original"][:, t - 1], 0.25))
+        low, high = (float(x.replace(",", "")) for x in cells[2 + j].split(" [")[1].rstrip("]").split(", "))
+        values = cum["dmlac-1step-original"][:, t - 1]
+        assert values.min() - 0.5 <= low <= high <= values.max() + 0.5  # as printed (rounded)
     assert "| thesis figure 6.2, DMLAC | 5 | — | — | — |" in text  # the figure has no reading at 20-60
     effect = next(line for line in lines if "DDPG at the original code's rates" in line)
     d = cum["ddpg-code"][:, -1].mean() - cum["ddpg"][:, -1].mean()
-    assert f"| {report.fmt(d)} [" in effect
+    assert f"| {report.fmt(d)} [" in effect and "| paired |" in effect  # the same seeds, independent seeding
     # Runs shorter than the last checkpoint are left out.
     monkeypatch.setitem(spec.FIDELITY_CHECKPOINTS, "pendulum", (20, 61))
     assert report._fidelity(spec.EXPERIMENTS["pendulum"], root) == []

@@ -234,9 +234,10 @@ NOTES_FILE = "NOTES.md"
 FIDELITY_REPS = 2_000  # rliable bootstrap resamples of the fidelity tables
 
 
-def _checkpoint_returns(results_root: str, exp, steps: tuple[int, ...]) -> dict[str, np.ndarray]:
-    """``{variant key: [seeds, len(steps)]}`` cumulative rewards at ``steps`` of every finished run
-    directory of ``exp`` that reaches the last of them (from the compact curve files)."""
+def _checkpoint_returns(results_root: str, exp, steps: tuple[int, ...]) -> dict[str, tuple[np.ndarray, tuple]]:
+    """``{variant key: ([seeds, len(steps)] cumulative rewards at steps, (seed, num_seeds, seeding))}``
+    of every finished run directory of ``exp`` that reaches the last of them (from the compact
+    curve files)."""
     from dmlac_jax.results_io import load_run
 
     out = {}
@@ -247,7 +248,9 @@ def _checkpoint_returns(results_root: str, exp, steps: tuple[int, ...]) -> dict[
         run = load_run(d, per_step=False)
         if run.total_steps < steps[-1]:
             continue
-        out[v.key] = np.stack([run.cumulative_at(t) for t in steps], axis=1)
+        c = run.config
+        seeds = (c.get("seed", 0), c.get("num_seeds"), c.get("seeding", "independent"))
+        out[v.key] = (np.stack([run.cumulative_at(t) for t in steps], axis=1), seeds)
     return out
 
 
@@ -255,9 +258,10 @@ def _fidelity(exp, results_root: str) -> list[str]:
     """The fidelity tables of ``exp``: rliable's IQM [95% stratified-bootstrap CI] of the cumulative
     reward at the checkpoints beside the thesis' curve, and each setting's effect on the final one."""
     steps = spec.FIDELITY_CHECKPOINTS.get(exp.name)
-    runs = _checkpoint_returns(results_root, exp, steps) if steps else {}
-    if not runs:
+    found = _checkpoint_returns(results_root, exp, steps) if steps else {}
+    if not found:
         return []
+    runs = {k: r for k, (r, _) in found.items()}
     from rliable import library as rly
     from rliable import metrics
 
@@ -280,17 +284,23 @@ def _fidelity(exp, results_root: str) -> list[str]:
     effects = []
     for a, b, what in spec.FIDELITY_EFFECTS:
         if a in runs and b in runs:
-            d, low, high = stats.difference_ci(runs[a][:, -1], runs[b][:, -1])
+            # The same seeds under the same seeding share their initialisation and warm-up: paired.
+            paired = found[a][1] == found[b][1]
+            d, low, high = stats.difference_ci(runs[a][:, -1], runs[b][:, -1], paired=paired)
             pair = {"p": (runs[a][:, None, -1], runs[b][:, None, -1])}
             p, p_ci = rly.get_interval_estimates(pair, metrics.probability_of_improvement, reps=FIDELITY_REPS)
             p_low, p_high = np.ravel(p_ci["p"])
             effects.append([what, f"{labels[a]} − {labels[b]}", f"{fmt(d)} [{fmt(low)}, {fmt(high)}]",
-                            f"{float(p['p']):.2f} [{p_low:.2f}, {p_high:.2f}]"])
+                            "paired" if paired else "unpaired", f"{float(p['p']):.2f} [{p_low:.2f}, {p_high:.2f}]"])
     if effects:
         lines += ["", f"Effects on the final cumulative reward (step {steps[-1]:,}): the difference of the means "
-                      "[95% percentile-bootstrap CI, each variant's seeds resampled on their own], and the "
-                      "probability that a seed of the first variant beats one of the second (rliable) [95% CI]:",
-                  "", *_table(["setting", "variants", "Δ mean", "P(first > second)"], effects)]
+                      "[95% percentile-bootstrap CI; paired: the per-seed differences resampled, where both "
+                      "variants ran the same seeds under the same seeding and so share each seed's initialisation "
+                      "and warm-up; unpaired: each variant's seeds resampled on their own], and the probability "
+                      "that a seed of the first variant beats one of the second (rliable) [95% CI]. Under the "
+                      "thesis' seeding every seed shares one environment and exploration sequence, so its "
+                      "intervals hold for that sequence only:",
+                  "", *_table(["setting", "variants", "Δ mean", "bootstrap", "P(first > second)"], effects)]
     return lines
 
 

@@ -88,14 +88,22 @@ def summarize(x, *, n_resamples: int = DEFAULT_RESAMPLES, confidence: float = DE
             "min": float(a.min()), "max": float(a.max()), "std": float(a.std())}
 
 
-def difference_ci(a, b, *, n_resamples: int = DEFAULT_RESAMPLES, confidence: float = DEFAULT_CONFIDENCE,
-                  seed: int = DEFAULT_SEED) -> tuple[float, float, float]:
+def difference_ci(a, b, *, paired: bool = False, n_resamples: int = DEFAULT_RESAMPLES,
+                  confidence: float = DEFAULT_CONFIDENCE, seed: int = DEFAULT_SEED) -> tuple[float, float, float]:
     """``(mean(a) - mean(b), low, high)``: the difference of two groups' means with a percentile
-    bootstrap interval, each group resampled on its own (independent seeds)."""
+    bootstrap interval. ``paired`` (``a[i]`` and ``b[i]`` ran the same seed, so they share an
+    initialisation and a warm-up): the per-seed differences resampled together; else each group
+    resampled on its own."""
     x, y = _as_1d(a), _as_1d(b)
     rng = np.random.default_rng(seed)
-    dx = x[rng.integers(0, x.size, size=(n_resamples, x.size))].mean(axis=1)
-    dy = y[rng.integers(0, y.size, size=(n_resamples, y.size))].mean(axis=1)
+    if paired:
+        if x.size != y.size:
+            raise ValueError(f"paired groups need the same size, got {x.size} and {y.size}")
+        d = x - y
+        diffs = d[rng.integers(0, d.size, size=(n_resamples, d.size))].mean(axis=1)
+    else:
+        diffs = (x[rng.integers(0, x.size, size=(n_resamples, x.size))].mean(axis=1)
+                 - y[rng.integers(0, y.size, size=(n_resamples, y.size))].mean(axis=1))
     alpha = (1.0 - confidence) / 2.0
-    low, high = np.quantile(dx - dy, [alpha, 1.0 - alpha])
+    low, high = np.quantile(diffs, [alpha, 1.0 - alpha])
     return float(x.mean() - y.mean()), float(low), float(high)

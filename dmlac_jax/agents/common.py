@@ -188,10 +188,11 @@ class AgentBase:
 
     def rescore(self, state: Any, replay_state: ReplayState, t: jax.Array) -> ReplayState:
         """Recompute the priorities of ``rescore_per_step`` stored entries in every stream under
-        the current networks (the original code re-scored 100 entries per step). The entries are
-        taken in turn, a window moving through the filled buffer by K slots per step:
-        ``(t K + [0, K)) mod size``. An entry at mass 0 in a stream (absorbing transitions in
-        DMLAC's value stream) stays out of it."""
+        the current networks (the original code re-scored 100 entries per step). With
+        ``rescore_order="window"`` the entries are taken in turn, a window moving through the
+        filled buffer by K slots per step, ``(t K + [0, K)) mod size``, and an entry at mass 0 in a
+        stream (absorbing transitions in DMLAC's value stream) stays out of it; with ``"oldest"``
+        each stream re-scores its K least recently scored members (:meth:`_rescore_oldest`)."""
         k = self.config.rescore_per_step
         if not self.prioritized or k == 0:
             return replay_state

@@ -44,7 +44,7 @@ def build_exploration(config: Config, action_low, action_high) -> Exploration:
         action_low=tuple(float(x) for x in np.asarray(action_low).reshape(-1)),
         action_high=tuple(float(x) for x in np.asarray(action_high).reshape(-1)),
         kind=config.effective_exploration, warmup_steps=config.learning_starts, warmup=config.warmup,
-        warmup_episodes=config.warmup_episodes,
+        warmup_episodes=config.warmup_episodes, warmup_terminations=config.warmup_terminations,
         epsilon_horizon=config.schedule_horizon, epsilon_degree=config.epsilon_degree,
         step_offset=config.step_offset, ou_theta=config.ou_theta, ou_sigma=config.ou_sigma,
         gaussian_sigma=config.gaussian_sigma)
@@ -97,6 +97,19 @@ def shared_keys(config: Config) -> tuple[jax.Array, jax.Array]:
     return env_key, explore_key
 
 
+def shared_env_step_key(env_key: jax.Array, t: jax.Array) -> jax.Array:
+    """Under ``seeding="thesis"``: the key of the environment's step ``t``, the same for every seed."""
+    return jax.random.fold_in(jax.random.fold_in(env_key, 0), t)
+
+
+def shared_env_reset_key(env_key: jax.Array, episode: jax.Array) -> jax.Array:
+    """Under ``seeding="thesis"``: the reset key of episode ``episode >= 1`` (the second episode
+    on; :func:`init_loop_state` resets the first), the same for every seed, so every seed's n-th
+    episode starts from the same state (as an env seeded once and reset in turn), whenever each
+    seed gets there."""
+    return jax.random.fold_in(jax.random.fold_in(env_key, 1), episode)
+
+
 def init_learner(parts: Components, seed_key: jax.Array, agent_state: Any | None = None,
                  hypers: dict[str, jax.Array] | None = None) -> Learner:
     """A fresh learner for one seed; ``agent_state`` (transfer) keeps networks, Adam and targets;
@@ -117,7 +130,7 @@ def init_learner(parts: Components, seed_key: jax.Array, agent_state: Any | None
 def init_loop_state(parts: Components, env: JaxEnv, key: jax.Array, agent_state: Any = None,
                     hypers: dict[str, jax.Array] | None = None) -> LoopState:
     """The initial per-seed loop state: a fresh learner and a reset environment (under
-    ``seeding="thesis"`` reset, and later stepped, from the shared env key chain)."""
+    ``seeding="thesis"`` reset, and later stepped, from the shared env key)."""
     k_learner, k_env = jax.random.split(key)
     learner = init_learner(parts, k_learner, agent_state, hypers)
     env_key = None

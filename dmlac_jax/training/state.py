@@ -46,8 +46,9 @@ class LoopState:
     obs: jax.Array  # [S]
     episode_return: jax.Array  # []
     episode_length: jax.Array  # [] i32
-    # The environment's own key chain when every seed's environment draws the same random numbers
-    # (Config.seeding="thesis"); None: the environment draws from the learner's key.
+    # The environment's own key when every seed's environment draws the same random numbers
+    # (Config.seeding="thesis"; setup.shared_env_step_key, shared_env_reset_key); None: the
+    # environment draws from the learner's key.
     env_key: jax.Array | None = None
 
 

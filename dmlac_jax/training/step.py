@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from dmlac_jax.envs import JaxEnv
 from dmlac_jax.replay import ReplayState, Transition
-from dmlac_jax.training.setup import Components, with_hypers
+from dmlac_jax.training.setup import Components, shared_env_reset_key, shared_env_step_key, with_hypers
 from dmlac_jax.training.state import Learner, LoopState, StepLog
 
 
@@ -100,7 +100,7 @@ def learn_step(parts: Components, learner: Learner, transition: Transition, done
 
     updated = t >= parts.config.learning_starts
     agent_state, replay, metrics = jax.lax.cond(updated, run_updates, skip, (agent_state, replay, k_update))
-    explore = parts.exploration.reset(learner.explore, done)
+    explore = parts.exploration.reset(learner.explore, done, transition.terminated)
     return learner.replace(agent=agent_state, replay=replay, explore=explore, key=key), updated, metrics
 
 
@@ -120,12 +120,12 @@ def env_step(parts: Components, env: JaxEnv, state: LoopState, t: jax.Array) -> 
     """One step of the pure-JAX loop for one seed (act, step, learn, reset on episode end)."""
     learner = state.learner
     action, learner = act_step(parts, learner, state.obs, t)
-    env_key = state.env_key
-    if env_key is None:
+    if state.env_key is None:
         key, k_env, k_reset = jax.random.split(learner.key, 3)
-    else:  # seeding="thesis": the environment's own chain, the same for every seed
+    else:  # seeding="thesis": the environment's own keys, the same for every seed
         key = learner.key
-        env_key, k_env, k_reset = jax.random.split(env_key, 3)
+        k_env = shared_env_step_key(state.env_key, t)
+        k_reset = shared_env_reset_key(state.env_key, learner.explore.episodes + 1)
     env_state, ts = env.step(state.env_state, action, k_env)
     transition = Transition(state.obs, action, ts.reward, ts.obs, ts.terminated)
     done = ts.terminated | ts.truncated
@@ -144,7 +144,7 @@ def env_step(parts: Components, env: JaxEnv, state: LoopState, t: jax.Array) -> 
     new_state = LoopState(
         learner=learner, env_state=env_state, obs=jnp.where(done, reset_obs, ts.obs),
         episode_return=jnp.where(done, 0.0, episode_return),
-        episode_length=jnp.where(done, 0, episode_length), env_key=env_key)
+        episode_length=jnp.where(done, 0, episode_length), env_key=state.env_key)
     return new_state, log
 
 
