@@ -61,7 +61,8 @@ def main(argv=None) -> int:
     print(f"OU actions alone, {args.seeds} seeds: {len(reached)} reached the goal within {args.steps} steps")
     if len(reached):
         print(f"steps to the goal: median {np.median(reached):.0f}, min {reached.min()}, max {reached.max()}, "
-              f"within 8,000: {(reached <= 8000).sum()}")
+              f"within 8,000: {(reached <= 8000).sum()}, within Gymnasium's 999-step episode limit: "
+              f"{(reached <= 999).sum()} ({(reached <= 999).sum() / args.seeds:.1%} of the seeds)")
     print("per seed:", steps.tolist())
     return 0
 

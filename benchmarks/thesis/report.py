@@ -295,8 +295,8 @@ def _fidelity(exp, results_root: str) -> list[str]:
     if effects:
         lines += ["", f"Effects on the final cumulative reward (step {steps[-1]:,}): the difference of the means "
                       "[95% percentile-bootstrap CI; paired: the per-seed differences resampled, where both "
-                      "variants ran the same seeds under the same seeding and so share each seed's initialisation "
-                      "and warm-up; unpaired: each variant's seeds resampled on their own], and the probability "
+                      "variants ran the same seeds under the same seeding and so share each seed's warm-up (and, "
+                      "for one algorithm, its initialisation); unpaired: each variant's seeds resampled on their own], and the probability "
                       "that a seed of the first variant beats one of the second (rliable) [95% CI]. Under the "
                       "thesis' seeding every seed shares one environment and exploration sequence, so its "
                       "intervals hold for that sequence only:",

@@ -128,6 +128,8 @@ FIDELITY_EFFECTS: tuple[tuple[str, str, str], ...] = (
     ("dmlac-1step-original", "dmlac-1step-uniform", "the original code's replay instead of uniform replay"),
     ("ddpg-code", "ddpg", "DDPG at the original code's rates instead of the thesis text's"),
     ("dmlac-1step", "ddpg", "DMLAC over DDPG, the presets as they are"),
+    ("dmlac-1step-original", "ddpg-code",
+     "DMLAC with the original code's replay over DDPG at the code's rates (the presets' replay)"),
     ("dmlac-1step-original-thesis-seeding", "ddpg-code",
      "DMLAC as the original code ran over DDPG at the code's rates (the presets' replay, independent seeding)"),
 )
