@@ -101,11 +101,12 @@ class Exploration:
     def reset(self, state: ExplorationState, done: jax.Array,
               terminated: jax.Array | None = None) -> ExplorationState:
         """Restart the OU process at ``mu`` where an episode ended (``done [] bool``) and count it
-        (and, with ``warmup_terminations``, count a ``terminated [] bool`` ending too)."""
+        (and, with ``warmup_terminations``, count a ``terminated [] bool`` ending, which is
+        also ``done``, separately)."""
         state = state.replace(ou=jnp.where(done, self.ou_mu, state.ou),
                               episodes=state.episodes + jnp.asarray(done, jnp.int32))
         if state.terminations is not None and terminated is not None:
-            state = state.replace(terminations=state.terminations + jnp.asarray(done & terminated, jnp.int32))
+            state = state.replace(terminations=state.terminations + jnp.asarray(terminated, jnp.int32))
         return state
 
     def epsilon(self, t: jax.Array) -> jax.Array:

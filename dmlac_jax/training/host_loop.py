@@ -19,7 +19,7 @@ from dmlac_jax.sweep import Sweep, describe_member
 from dmlac_jax.training.compile import compiler_options, matmul_precision
 from dmlac_jax.training.recorder import Recorder, nonfinite_env_message
 from dmlac_jax.training.setup import (
-    build_gym_env, check_eval_env, init_learner, learner_keys, make_components, seed_offsets, validate_env_spec)
+    build_gym_env, check_eval_env, gym_env_seeds, init_learner, learner_keys, make_components, validate_env_spec)
 from dmlac_jax.training.state import EnvironmentFailed, TrainResult
 from dmlac_jax.training.step import act_step, learn_then_act
 
@@ -33,8 +33,7 @@ def train_gymnasium(config: Config, init: TrainResult | None, *, checkpoint_dir:
     A resumed run restores the learners (agent, replay, exploration, RNG) and the logs; the
     Gymnasium environments themselves are restarted from a new episode.
     """
-    offsets = [0] * config.num_seeds if config.seeding == "thesis" else seed_offsets(config, sweep)
-    envs = [build_gym_env(config, seed=config.seed + int(i)) for i in offsets]
+    envs = [build_gym_env(config, seed=s) for s in gym_env_seeds(config, sweep)]
     try:
         return _train(config, init, envs, checkpoint_dir, resume, sweep)
     finally:

@@ -72,6 +72,14 @@ def seed_offsets(config: Config, sweep: Sweep | None = None) -> np.ndarray:
     return members if sweep is None else members % sweep.seeds_per_point(config.num_seeds)
 
 
+def gym_env_seeds(config: Config, sweep: Sweep | None = None) -> list[int]:
+    """``[num_seeds]`` Gymnasium env seeds: ``seed + seed_offsets[i]``, or ``seed`` for every
+    member under ``seeding="thesis"`` (every seed's env then draws the same start states)."""
+    if config.seeding == "thesis":
+        return [config.seed] * config.num_seeds
+    return [config.seed + int(i) for i in seed_offsets(config, sweep)]
+
+
 def seed_keys(config: Config, sweep: Sweep | None = None) -> jax.Array:
     """``[num_seeds]`` keys: ``PRNGKey(seed + i)``, folded with ``step_offset`` when a run continues
     a schedule (a transfer phase), so a second phase never replays the first one's random numbers.

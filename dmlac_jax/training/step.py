@@ -67,10 +67,10 @@ def store_transition(parts: Components, agent_state: Any, replay: ReplayState, t
         first = replay.max_priority if own is None else own
         absorbing_p = agent.absorbing_priorities(replay)
         priorities = jnp.concatenate([first[None], jnp.broadcast_to(absorbing_p, (k, buffer.num_streams))])
-        if buffer.track_scoring:  # absorbing rows stay out of the streams they enter at priority 0
-            in_stream = jnp.concatenate([jnp.ones((1, buffer.num_streams), jnp.bool_),
-                                         jnp.broadcast_to(absorbing_p > 0, (k, buffer.num_streams))])
-            return buffer.add_batch(replay, rows, valid=valid, priorities=priorities, in_stream=in_stream)
+        # Absorbing rows stay out of the streams they enter at priority 0 (DMLAC's value stream).
+        in_stream = jnp.concatenate([jnp.ones((1, buffer.num_streams), jnp.bool_),
+                                     jnp.broadcast_to(absorbing_p > 0, (k, buffer.num_streams))])
+        return buffer.add_batch(replay, rows, valid=valid, priorities=priorities, in_stream=in_stream)
     return buffer.add_batch(replay, rows, valid=valid, priorities=priorities)
 
 
