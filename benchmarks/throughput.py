@@ -195,7 +195,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=None,
                    help="environment steps per timed chunk (default: max(3, 50 // seeds))")
     p.add_argument("--repeats", type=int, default=3, help="timed chunks (default: %(default)s)")
-    p.add_argument("--replay", default="prioritized", choices=("prioritized", "uniform"))
+    p.add_argument("--replay", default="prioritized", choices=("prioritized", "uniform", "original"))
     p.add_argument("--devices", type=C.devices_arg, default="auto", metavar="auto|N",
                    help="CPU devices per configuration, as `dmlac-jax train --cpu-devices` (default auto: "
                         "cpu_devices_for(seeds); one for a Gymnasium env)")

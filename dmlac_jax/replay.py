@@ -92,6 +92,7 @@ class ReplayState:
 
 
 NEVER_SCORED = jnp.iinfo(jnp.int32).max
+_COARSE_SLACK = 256  # see ReplayBuffer.least_recently_scored
 
 
 class Sample(NamedTuple):
@@ -294,8 +295,15 @@ class ReplayBuffer:
         self._check_stream(stream)
         if not self.track_scoring:
             raise ValueError("least_recently_scored needs a ReplayBuffer with track_scoring=True")
-        neg, indices = jax.lax.top_k(-state.scored_at[stream], k)
-        return indices.astype(jnp.int32), -neg != NEVER_SCORED
+        stamps = state.scored_at[stream]
+        # XLA's CPU top_k is ~50x faster on float32 than on int32, but float32 is exact only below
+        # 2^24. So: the k + 256 smallest by a float32 key (stamp minus the stream's smallest, which
+        # rounds at most 129 distinct stamps onto one float below 2^31 and keeps their order), then
+        # the k smallest of those by the exact int32 stamp; the k-th smallest is always among them.
+        coarse = jnp.where(stamps != NEVER_SCORED, (stamps - jnp.min(stamps)).astype(jnp.float32), jnp.inf)
+        _, candidates = jax.lax.top_k(-coarse, min(k + _COARSE_SLACK, self.capacity))
+        indices = candidates[jnp.argsort(stamps[candidates], stable=True)[:k]].astype(jnp.int32)
+        return indices, stamps[indices] != NEVER_SCORED
 
     # ------------------------------------------------------------------------------ reading
 

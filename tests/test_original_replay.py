@@ -224,6 +224,27 @@ def test_least_recently_scored_follows_the_original_buffers_rotation():
             lists[stream] = lists[stream][len(expected):] + expected
 
 
+@pytest.mark.parametrize("spread", [2**20, 2**30])
+def test_least_recently_scored_is_exact_where_float32_cannot_tell_stamps_apart(spread):
+    """A few old stamps, the rest crowded (consecutive stamps ``spread`` above them, which float32
+    rounds onto shared values beyond 2^24), empty slots between them: the picks are numpy's k
+    smallest, in order, also where the k-th shares its float32 value with stamps not picked."""
+    cap, k, never = 5_000, 100, np.iinfo(np.int32).max
+    buf = ReplayBuffer(cap, num_streams=1, alpha=1.0, eps=0.0, track_scoring=True)
+    state = buf.init(example_transition(S, A))
+    rng = np.random.default_rng(spread % 97)
+    stamps = np.concatenate([np.arange(20), spread + np.arange(cap - 20)]).astype(np.int32)
+    stamps = np.where(rng.random(cap) < 0.3, never, rng.permutation(stamps)).astype(np.int32)
+    state = state.replace(scored_at=jnp.asarray(stamps)[None])
+    idx, valid = jax.jit(buf.least_recently_scored, static_argnums=(1, 2))(state, 0, k)
+    expected = np.argsort(stamps, kind="stable")[:k]
+    np.testing.assert_array_equal(np.asarray(idx), expected)
+    assert np.asarray(valid).all()
+    coarse = (stamps - stamps.min()).astype(np.float32)
+    kth_shares_its_float = np.sum((coarse == coarse[expected[-1]]) & (stamps != never)) > 1
+    assert kth_shares_its_float == (spread > 2**24)
+
+
 def test_original_replay_trains_with_absorbing_transitions_and_rescores_every_stream():
     config = Config(env="pendulum-episodic", replay="original", total_steps=160, num_seeds=2, progress=False,
                     absorbing_transitions=3, **{**TINY, "learning_starts": 40, "replay_capacity": 1000})

@@ -158,7 +158,8 @@ def test_quick_pendulum_writes_run_dirs_summary_and_figure(pendulum_out):
     exp_dir = os.path.join(root, "pendulum")
     keys = [v.key for v in spec.EXPERIMENTS["pendulum"].variants]
     assert keys == ["dmlac-1step", "dmlac-1step-uniform", "ddpg", "dmlac-1step-original",
-                    "dmlac-1step-thesis-seeding", "dmlac-1step-original-thesis-seeding", "ddpg-code"]
+                    "dmlac-1step-thesis-seeding", "dmlac-1step-original-thesis-seeding", "ddpg-code",
+                    "ddpg-code-original"]
     for key in keys:
         d = os.path.join(exp_dir, key)
         assert sorted(os.listdir(d)) == sorted([*COMPACT_FILES, *PER_STEP_FILES, "runner.json"])
@@ -206,6 +207,55 @@ def test_rerun_skips_finished_variants_and_a_different_config_is_refused(pendulu
     assert "different config" in capsys.readouterr().err
 
 
+def test_a_killed_invocation_keeps_its_wall_time_up_to_its_last_heartbeat(tmp_path, monkeypatch):
+    """runner.json holds a training invocation's session while it runs, its wall time rewritten
+    every heartbeat; what a killed process leaves behind (that file as it was mid-run) is marked
+    killed by the next invocation, which counts its time. Other exceptions are recorded."""
+    import time
+
+    import dmlac_jax.training as training
+    from dmlac_jax import Config
+
+    monkeypatch.setattr(thesis_run, "HEARTBEAT_SECONDS", 0.02)
+    run_dir = str(tmp_path / "variant")
+    runner = os.path.join(run_dir, "runner.json")
+    config = Config.preset("pendulum", algo="ddpg", total_steps=20, num_seeds=1)
+    mid_run = []
+
+    def interrupted_after(seconds, error=KeyboardInterrupt):
+        def fake_train(config, init=None, checkpoint_dir=None, resume=True):
+            time.sleep(seconds)
+            mid_run.append(open(runner).read())
+            raise error
+        return fake_train
+
+    monkeypatch.setattr(training, "train", interrupted_after(0.3))
+    with pytest.raises(KeyboardInterrupt):
+        thesis_run.run_variant(run_dir, config, thesis_run.Options())
+    on_disk = json.loads(mid_run[0])
+    (session,) = on_disk["sessions"]
+    assert session["outcome"] == "running" and 0.1 < session["wall_seconds"] <= 0.3
+    assert on_disk["wall_seconds"] == session["wall_seconds"]
+
+    with open(runner, "w") as f:  # as a killed process would have left it
+        f.write(mid_run[0])
+    monkeypatch.setattr(training, "train", interrupted_after(0.1))
+    with pytest.raises(KeyboardInterrupt):
+        thesis_run.run_variant(run_dir, config, thesis_run.Options())
+    meta = json.load(open(runner))
+    assert [s["outcome"] for s in meta["sessions"]] == ["killed", "interrupted"]
+    assert meta["sessions"][0]["wall_seconds"] == session["wall_seconds"] and meta["sessions"][1]["wall_seconds"] >= 0.1
+    assert meta["wall_seconds"] == pytest.approx(sum(s["wall_seconds"] for s in meta["sessions"]))
+    assert meta["status"] == "interrupted"
+
+    monkeypatch.setattr(training, "train", interrupted_after(0.0, RuntimeError("boom")))
+    with pytest.raises(RuntimeError):
+        thesis_run.run_variant(run_dir, config, thesis_run.Options())
+    meta = json.load(open(runner))
+    assert meta["status"] == "failed" and meta["sessions"][-1]["outcome"] == "failed"
+    assert "boom" in meta["sessions"][-1]["error"]
+
+
 def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):
     _, root, _ = pendulum_out
     out = str(tmp_path / "RESULTS.md")
@@ -218,7 +268,7 @@ def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):
     assert f"]({link})" in text
     # Experiments without results say so and show no numbers of ours.
     section = text.split("## MountainCarContinuous")[1].split("\n## ")[0]
-    assert section.count("| not run |") == len(spec.EXPERIMENTS["mountaincar"].variants) == 5
+    assert section.count("| not run |") == len(spec.EXPERIMENTS["mountaincar"].variants) == 6
     assert "Command (not run yet)" in section and "DMLAC 3-step λ=0.5, uniform" in section
 
 

@@ -51,6 +51,7 @@ import os
 import shlex
 import shutil
 import sys
+import threading
 import time
 from typing import Any
 
@@ -133,6 +134,53 @@ def _write_json(path: str, obj: Any) -> None:
 
 def _log(msg: str) -> None:
     print(f"[thesis] {msg}", file=sys.stderr, flush=True)
+
+
+HEARTBEAT_SECONDS = 30.0
+
+
+class _SessionClock:
+    """Keeps an invocation's wall time in runner.json while it trains: the session is written
+    with ``outcome="running"`` when it starts and its ``wall_seconds`` rewritten every
+    ``HEARTBEAT_SECONDS``, so a process killed without a chance to clean up (SIGKILL, a machine
+    going away) loses at most that much of its time. ``stop()`` ends the rewriting."""
+
+    def __init__(self, path: str, meta: dict[str, Any], session: dict[str, Any]):
+        self.path, self.meta, self.session = path, meta, session
+        self.t0 = time.perf_counter()
+        self._done = threading.Event()
+        self._lock = threading.Lock()
+        session.update(outcome="running", wall_seconds=0.0)
+        meta["sessions"].append(session)
+        self.write()
+        self._thread = threading.Thread(target=self._beat, daemon=True)
+        self._thread.start()
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def write(self) -> None:
+        with self._lock:
+            self.session["wall_seconds"] = self.elapsed()
+            self.meta["wall_seconds"] = sum(float(s.get("wall_seconds", 0.0) or 0.0) for s in self.meta["sessions"])
+            _write_json(self.path, self.meta)
+
+    def _beat(self) -> None:
+        while not self._done.wait(HEARTBEAT_SECONDS):
+            self.write()
+
+    def stop(self) -> float:
+        self._done.set()
+        self._thread.join()
+        return self.elapsed()
+
+
+def _close_stale_sessions(meta: dict[str, Any]) -> None:
+    """A session still marked running belongs to a process that was killed: it ended at its
+    last recorded wall time."""
+    for s in meta.get("sessions", []):
+        if s.get("outcome") == "running":
+            s["outcome"] = "killed"
 
 
 def scale_factor(exp, opts: Options) -> float:
@@ -264,34 +312,38 @@ def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | 
         _log(f"{run_dir}: finished, skipped (--force to redo)")
         return meta, None
     meta = meta or {"sessions": []}
+    _close_stale_sessions(meta)
     meta.update(config=config.to_dict(), status="running")
     os.makedirs(run_dir, exist_ok=True)
-    _write_json(runner_path, meta)
     checkpoint_dir = os.path.join(run_dir, CHECKPOINT_DIR)
     session = {"started": _now(), "argv": sys.argv[:], "commit": _git_commit()}
     _log(f"{run_dir}: training {config.algo} (n={config.n_step}) on {config.env}, "
          f"{config.num_seeds} seed(s) x {config.total_steps} steps")
-    t0 = time.perf_counter()
+    clock = _SessionClock(runner_path, meta, session)
     try:
         result = train(config, init=init, checkpoint_dir=checkpoint_dir, resume=True)
         extra = after_train(result) if after_train is not None else {}
     except (TrainingDiverged, EnvironmentFailed, KeyboardInterrupt) as e:
-        session.update(wall_seconds=time.perf_counter() - t0,
+        session.update(wall_seconds=clock.stop(),
                        outcome=("diverged" if isinstance(e, TrainingDiverged) else
                                 "environment failed" if isinstance(e, EnvironmentFailed) else "interrupted"),
                        error=str(e))
-        meta["sessions"].append(session)
         meta["wall_seconds"] = sum(s.get("wall_seconds", 0.0) for s in meta["sessions"])
         meta["status"] = session["outcome"]
         if isinstance(e, (TrainingDiverged, EnvironmentFailed)):
             meta["error"] = str(e)
         _write_json(runner_path, meta)
         raise
-    wall = time.perf_counter() - t0
+    except BaseException as e:  # anything else: recorded, then passed on
+        session.update(wall_seconds=clock.stop(), outcome="failed", error=repr(e))
+        meta["wall_seconds"] = sum(s.get("wall_seconds", 0.0) for s in meta["sessions"])
+        meta["status"] = "failed"
+        _write_json(runner_path, meta)
+        raise
+    wall = clock.stop()
     save_run(result, run_dir, steps_run=result.steps_run, title=title)
     session.update(wall_seconds=wall, compile_seconds=result.compile_seconds, run_seconds=result.run_seconds,
                    steps_run=result.steps_run, outcome="complete", **extra)
-    meta["sessions"].append(session)
     for key in ("wall_seconds", "compile_seconds", "run_seconds"):
         meta[key] = sum(float(s.get(key, 0.0) or 0.0) for s in meta["sessions"])
     meta["status"] = "complete"

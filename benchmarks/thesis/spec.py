@@ -45,7 +45,10 @@ DMLAC_1_ORIGINAL_THESIS_SEEDING = Variant(
     "dmlac-1step-original-thesis-seeding", {"algo": "dmlac", "n_step": 1, "replay": "original", "seeding": "thesis"},
     "DMLAC 1-step, original replay, thesis seeding")
 DDPG_CODE = Variant("ddpg-code", {"algo": "ddpg", "policy_lr": 1e-3, "critic_lr": 1e-4}, "DDPG, original code's rates")
-FIDELITY = (DMLAC_1_ORIGINAL, DMLAC_1_THESIS_SEEDING, DMLAC_1_ORIGINAL_THESIS_SEEDING, DDPG_CODE)
+DDPG_CODE_ORIGINAL = Variant("ddpg-code-original",
+                             {"algo": "ddpg", "policy_lr": 1e-3, "critic_lr": 1e-4, "replay": "original"},
+                             "DDPG, original code's rates, original replay")
+FIDELITY = (DMLAC_1_ORIGINAL, DMLAC_1_THESIS_SEEDING, DMLAC_1_ORIGINAL_THESIS_SEEDING, DDPG_CODE, DDPG_CODE_ORIGINAL)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,27 +70,28 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
     Experiment("pendulum", "Pendulum (continuing, 2,500 steps)", "Pendulum", "pendulum", 2_500,
                (DMLAC_1, DMLAC_1_UNIFORM, DDPG) + FIDELITY, "6.2",
                {"dmlac-1step": -5_800.0, "dmlac-1step-uniform": -5_800.0, "ddpg": -8_000.0,
-                **{v.key: -5_800.0 for v in FIDELITY[:3]}, "ddpg-code": -8_000.0},
+                **{v.key: -5_800.0 for v in FIDELITY[:3]}, "ddpg-code": -8_000.0, "ddpg-code-original": -8_000.0},
                "thesis: DMLAC best ≈ −5,200, worst ≈ −6,650; DDPG ≈ −6,900 … −9,600"),
     Experiment("pendulum-episodic", "Episodic Pendulum (4,000 steps)", "Episodic Pendulum",
                "pendulum-episodic", 4_000,
                (DMLAC_1, DMLAC_1_UNIFORM, DDPG) + FIDELITY, "6.3, 6.4",
                {"dmlac-1step": -10_150.0, "dmlac-1step-uniform": -10_150.0, "ddpg": -12_800.0,
-                **{v.key: -10_150.0 for v in FIDELITY[:3]}, "ddpg-code": -12_800.0},
+                **{v.key: -10_150.0 for v in FIDELITY[:3]}, "ddpg-code": -12_800.0,
+                "ddpg-code-original": -12_800.0},
                "thesis: DMLAC needed on average about 400 fewer steps than DDPG to finish the first episode"),
     Experiment("mountaincar", "MountainCarContinuous (8,000 steps)", "MountainCarContinuous",
                "mountaincar", 8_000,
-               (DMLAC_1, DMLAC_3, DMLAC_1_UNIFORM, DMLAC_3_UNIFORM, DDPG), "6.6",
+               (DMLAC_1, DMLAC_3, DMLAC_1_UNIFORM, DMLAC_3_UNIFORM, DDPG, DDPG_CODE), "6.6",
                {"dmlac-1step": 6_700.0, "dmlac-3step": 6_650.0, "dmlac-1step-uniform": 6_700.0,
-                "dmlac-3step-uniform": 6_650.0, "ddpg": 5_500.0}),
+                "dmlac-3step-uniform": 6_650.0, "ddpg": 5_500.0, "ddpg-code": 5_500.0}),
     Experiment("reacher", "Reacher (8,000 steps)", "Reacher", "reacher", 8_000,
-               (DMLAC_1, DMLAC_5, DMLAC_1_UNIFORM, DMLAC_5_UNIFORM, DDPG), "6.8",
+               (DMLAC_1, DMLAC_5, DMLAC_1_UNIFORM, DMLAC_5_UNIFORM, DDPG, DDPG_CODE), "6.8",
                {"dmlac-1step": -1_700.0, "dmlac-5step": -1_645.0, "dmlac-1step-uniform": -1_700.0,
-                "dmlac-5step-uniform": -1_645.0, "ddpg": -2_100.0}),
+                "dmlac-5step-uniform": -1_645.0, "ddpg": -2_100.0, "ddpg-code": -2_100.0}),
     Experiment("reacher-transfer", "Reacher transfer (5,000 + 5,000 steps)", "Reacher transfer",
                "reacher-transfer", 5_000,
-               (DMLAC_1, DMLAC_5, DDPG), "6.9",
-               {"dmlac-1step": -470.0, "dmlac-5step": -455.0, "ddpg": -1_030.0},
+               (DMLAC_1, DMLAC_5, DDPG, DDPG_CODE), "6.9",
+               {"dmlac-1step": -470.0, "dmlac-5step": -455.0, "ddpg": -1_030.0, "ddpg-code": -1_030.0},
                "thesis: cumulative reward over the second phase (t = 5,000 … 10,000)",
                headline="cumulative reward over the second phase"),
     Experiment("gym-protocol", "Pendulum-v1, Gymnasium protocol (200-step episodes, 10,000 steps)",
@@ -132,4 +136,7 @@ FIDELITY_EFFECTS: tuple[tuple[str, str, str], ...] = (
      "DMLAC with the original code's replay over DDPG at the code's rates (the presets' replay)"),
     ("dmlac-1step-original-thesis-seeding", "ddpg-code",
      "DMLAC as the original code ran over DDPG at the code's rates (the presets' replay, independent seeding)"),
+    ("ddpg-code-original", "ddpg-code", "the original code's replay for DDPG (the code's rates)"),
+    ("dmlac-1step-original", "ddpg-code-original",
+     "DMLAC over DDPG, both with the original code's replay (DDPG at the code's rates)"),
 )
