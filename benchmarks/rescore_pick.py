@@ -38,10 +38,11 @@ def main(argv: list[str] | None = None) -> int:
 
     buf = ReplayBuffer(args.capacity, num_streams=args.streams, alpha=1.0, eps=0.0, track_scoring=True)
     state = buf.init(example_transition(3, 1))
-    # Distinct stamps per stream in a random order: a buffer after many rotations.
+    # Distinct stamps per stream in a random order (a buffer after many rotations), above 2^30,
+    # where float32 rounds up to 129 of them onto one value: the case the pick must get exact.
     keys = jax.random.split(jax.random.PRNGKey(0), args.seeds * args.streams)
     stamps = jax.vmap(lambda key: jax.random.permutation(key, args.capacity).astype(jnp.int32))(keys)
-    stamps = stamps.reshape(args.seeds, args.streams, args.capacity) * 7
+    stamps = stamps.reshape(args.seeds, args.streams, args.capacity) * 7 + 2**30
     states = jax.vmap(lambda s: state.replace(scored_at=s))(stamps)
 
     def library(states):

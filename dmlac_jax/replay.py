@@ -295,11 +295,14 @@ class ReplayBuffer:
         self._check_stream(stream)
         if not self.track_scoring:
             raise ValueError("least_recently_scored needs a ReplayBuffer with track_scoring=True")
+        if not 1 <= k <= self.capacity:
+            raise ValueError(f"cannot pick k={k} entries of a buffer of capacity {self.capacity} (need 1 <= k <= capacity)")
         stamps = state.scored_at[stream]
-        # XLA's CPU top_k is ~50x faster on float32 than on int32, but float32 is exact only below
-        # 2^24. So: the k + 256 smallest by a float32 key (stamp minus the stream's smallest, which
-        # rounds at most 129 distinct stamps onto one float below 2^31 and keeps their order), then
-        # the k smallest of those by the exact int32 stamp; the k-th smallest is always among them.
+        # XLA:CPU's top_k is much faster on float32 keys than on int32 ones (docs/PERFORMANCE.md),
+        # but float32 is exact only below 2^24. So: the k + 256 smallest by a float32 key (stamp
+        # minus the stream's smallest, which keeps their order and rounds at most 129 stamps onto
+        # one float below 2^31, as a stream's stamps are distinct: each write takes the next one),
+        # then the k smallest of those by the exact int32 stamp; the k-th smallest is among them.
         coarse = jnp.where(stamps != NEVER_SCORED, (stamps - jnp.min(stamps)).astype(jnp.float32), jnp.inf)
         _, candidates = jax.lax.top_k(-coarse, min(k + _COARSE_SLACK, self.capacity))
         indices = candidates[jnp.argsort(stamps[candidates], stable=True)[:k]].astype(jnp.int32)

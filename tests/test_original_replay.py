@@ -243,6 +243,8 @@ def test_least_recently_scored_is_exact_where_float32_cannot_tell_stamps_apart(s
     coarse = (stamps - stamps.min()).astype(np.float32)
     kth_shares_its_float = np.sum((coarse == coarse[expected[-1]]) & (stamps != never)) > 1
     assert kth_shares_its_float == (spread > 2**24)
+    with pytest.raises(ValueError, match="k=5001"):
+        buf.least_recently_scored(state, 0, cap + 1)
 
 
 def test_original_replay_trains_with_absorbing_transitions_and_rescores_every_stream():

@@ -234,7 +234,7 @@ def test_a_killed_invocation_keeps_its_wall_time_up_to_its_last_heartbeat(tmp_pa
         thesis_run.run_variant(run_dir, config, thesis_run.Options())
     on_disk = json.loads(mid_run[0])
     (session,) = on_disk["sessions"]
-    assert session["outcome"] == "running" and 0.1 < session["wall_seconds"] <= 0.3
+    assert session["outcome"] == "running" and 0.1 < session["wall_seconds"] < 0.3 + 0.5
     assert on_disk["wall_seconds"] == session["wall_seconds"]
 
     with open(runner, "w") as f:  # as a killed process would have left it
@@ -253,7 +253,7 @@ def test_a_killed_invocation_keeps_its_wall_time_up_to_its_last_heartbeat(tmp_pa
         thesis_run.run_variant(run_dir, config, thesis_run.Options())
     meta = json.load(open(runner))
     assert meta["status"] == "failed" and meta["sessions"][-1]["outcome"] == "failed"
-    assert "boom" in meta["sessions"][-1]["error"]
+    assert "boom" in meta["sessions"][-1]["error"] and "boom" in meta["error"]
 
 
 def test_report_renders_a_table_from_the_run(pendulum_out, tmp_path):

@@ -323,25 +323,22 @@ def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | 
     try:
         result = train(config, init=init, checkpoint_dir=checkpoint_dir, resume=True)
         extra = after_train(result) if after_train is not None else {}
-    except (TrainingDiverged, EnvironmentFailed, KeyboardInterrupt) as e:
-        session.update(wall_seconds=clock.stop(),
-                       outcome=("diverged" if isinstance(e, TrainingDiverged) else
-                                "environment failed" if isinstance(e, EnvironmentFailed) else "interrupted"),
-                       error=str(e))
+        wall = clock.elapsed()
+        save_run(result, run_dir, steps_run=result.steps_run, title=title)
+    except BaseException as e:  # recorded, then passed on
+        outcome = ("diverged" if isinstance(e, TrainingDiverged) else
+                   "environment failed" if isinstance(e, EnvironmentFailed) else
+                   "interrupted" if isinstance(e, KeyboardInterrupt) else "failed")
+        session.update(wall_seconds=clock.stop(), outcome=outcome, error=str(e) if outcome != "failed" else repr(e))
         meta["wall_seconds"] = sum(s.get("wall_seconds", 0.0) for s in meta["sessions"])
-        meta["status"] = session["outcome"]
-        if isinstance(e, (TrainingDiverged, EnvironmentFailed)):
-            meta["error"] = str(e)
+        meta["status"] = outcome
+        if outcome == "interrupted":
+            meta.pop("error", None)
+        else:
+            meta["error"] = session["error"]
         _write_json(runner_path, meta)
         raise
-    except BaseException as e:  # anything else: recorded, then passed on
-        session.update(wall_seconds=clock.stop(), outcome="failed", error=repr(e))
-        meta["wall_seconds"] = sum(s.get("wall_seconds", 0.0) for s in meta["sessions"])
-        meta["status"] = "failed"
-        _write_json(runner_path, meta)
-        raise
-    wall = clock.stop()
-    save_run(result, run_dir, steps_run=result.steps_run, title=title)
+    clock.stop()
     session.update(wall_seconds=wall, compile_seconds=result.compile_seconds, run_seconds=result.run_seconds,
                    steps_run=result.steps_run, outcome="complete", **extra)
     for key in ("wall_seconds", "compile_seconds", "run_seconds"):
