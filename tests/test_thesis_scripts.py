@@ -453,3 +453,20 @@ def test_fidelity_tables_give_rliable_iqms_at_the_checkpoints_and_the_effects(pe
     # Runs shorter than the last checkpoint are left out.
     monkeypatch.setitem(spec.FIDELITY_CHECKPOINTS, "pendulum", (20, 61))
     assert report._fidelity(spec.EXPERIMENTS["pendulum"], root) == []
+
+
+def test_first_episode_effects_are_ddpgs_mean_minus_dmlacs_paired_where_the_seeds_match():
+    exp = spec.EXPERIMENTS["pendulum-episodic"]
+    steps = {"ddpg": [1600, 1500, 1700], "dmlac-1step": [1400, 1450, 1300],
+             "ddpg-code": [1800, 1900, 1700], "dmlac-1step-original": [1200, 1250, 1500, 1100],
+             "dmlac-1step-uniform": [1500, None, 1600]}
+    data = {"variants": {k: {"first_episode_steps": v} for k, v in steps.items()}}
+    found = {k: (None, (0, len(v), "independent")) for k, v in steps.items()}
+    lines = report._first_episode_effects(exp, data, found)
+    text = "\n".join(lines)
+    row = next(line for line in lines if line.startswith("| the presets as they are |"))
+    assert f"| {report.fmt(np.mean(steps['ddpg']) - np.mean(steps['dmlac-1step']))} [" in row and "| paired |" in row
+    row = next(line for line in lines if "as the thesis compared them" in line)
+    assert f"| {report.fmt(1800 - 1262.5)} [" in row and "| unpaired |" in row  # 3 seeds against 4
+    assert "uniform" not in text  # a seed that never finished its first episode: no comparison
+    assert "both with the original" not in text  # a variant that has not run

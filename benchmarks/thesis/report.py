@@ -254,7 +254,27 @@ def _checkpoint_returns(results_root: str, exp, steps: tuple[int, ...]) -> dict[
     return out
 
 
-def _fidelity(exp, results_root: str) -> list[str]:
+def _first_episode_effects(exp, data: dict[str, Any], found: dict[str, tuple]) -> list[str]:
+    """Episodic Pendulum: DDPG's minus DMLAC's mean steps to finish the first episode, for the
+    pairs of ``spec.FIRST_EPISODE_PAIRS`` whose seeds all finished one, with a bootstrap CI."""
+    labels = {v.key: v.label for v in exp.variants}
+    rows = []
+    for ddpg, dmlac, what in spec.FIRST_EPISODE_PAIRS:
+        a, b = ((data["variants"].get(k) or {}).get("first_episode_steps") for k in (ddpg, dmlac))
+        if not a or not b or None in a or None in b or ddpg not in found or dmlac not in found:
+            continue
+        paired = found[ddpg][1] == found[dmlac][1]
+        d, low, high = stats.difference_ci(np.asarray(a, float), np.asarray(b, float), paired=paired)
+        rows.append([what, f"{labels[ddpg]} − {labels[dmlac]}", f"{fmt(d)} [{fmt(low)}, {fmt(high)}]",
+                     "paired" if paired else "unpaired"])
+    if not rows:
+        return []
+    return ["", "Steps to finish the first episode, DDPG's mean minus DMLAC's [95% percentile-bootstrap CI; "
+                "paired and unpaired as below] (thesis: about 400):", "",
+            *_table(["comparison", "variants", "Δ mean steps", "bootstrap"], rows)]
+
+
+def _fidelity(exp, results_root: str, data: dict[str, Any] | None = None) -> list[str]:
     """The fidelity tables of ``exp``: rliable's IQM [95% stratified-bootstrap CI] of the cumulative
     reward at the checkpoints beside the thesis' curve, and each setting's effect on the final one."""
     steps = spec.FIDELITY_CHECKPOINTS.get(exp.name)
@@ -281,6 +301,8 @@ def _fidelity(exp, results_root: str) -> list[str]:
         rows += [[f"thesis figure 6.2, {algo}", "5", *(f"≈ {fmt(curve[t])}" if t in curve else "—" for t in steps)]
                  for algo, curve in spec.FIGURE_6_2.items()]
     lines += _table(["variant", "seeds", *(f"{t:,}" for t in steps)], rows)
+    if exp.name == "pendulum-episodic" and data is not None:
+        lines += _first_episode_effects(exp, data, found)
     effects = []
     for a, b, what in spec.FIDELITY_EFFECTS:
         if a in runs and b in runs:
@@ -358,7 +380,7 @@ def render(results_root: str = DEFAULT_RESULTS_ROOT, out_path: str = DEFAULT_OUT
             sec += ["", exp.reference_note[0].upper() + exp.reference_note[1:] + "."]
         if data:
             sec += EXTRAS.get(name, lambda d: [])(data)
-            sec += _fidelity(exp, results_root)
+            sec += _fidelity(exp, results_root, data)
             for note in data.get("notes", []):
                 sec += ["", f"Note: {note}."]
             for failure in data.get("failures", []):

@@ -140,3 +140,13 @@ FIDELITY_EFFECTS: tuple[tuple[str, str, str], ...] = (
     ("dmlac-1step-original", "ddpg-code-original",
      "DMLAC over DDPG, both with the original code's replay (DDPG at the code's rates)"),
 )
+
+# Episodic Pendulum: the thesis' claim is that DMLAC finishes its first episode about 400 steps
+# sooner than DDPG. (DDPG variant, DMLAC variant, what the pair compares): DDPG minus DMLAC.
+FIRST_EPISODE_PAIRS: tuple[tuple[str, str, str], ...] = (
+    ("ddpg", "dmlac-1step", "the presets as they are"),
+    ("ddpg", "dmlac-1step-uniform", "DMLAC with uniform replay, DDPG with the presets'"),
+    ("ddpg-code", "dmlac-1step-original",
+     "as the thesis compared them: DMLAC with the original code's replay, DDPG at the code's rates"),
+    ("ddpg-code-original", "dmlac-1step-original", "both with the original code's replay (DDPG at the code's rates)"),
+)
