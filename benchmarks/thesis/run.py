@@ -139,6 +139,11 @@ def _log(msg: str) -> None:
 HEARTBEAT_SECONDS = 30.0
 
 
+def _session_total(meta: dict[str, Any], key: str = "wall_seconds") -> float:
+    """``key`` summed over every recorded invocation of a run dir."""
+    return sum(float(s.get(key, 0.0) or 0.0) for s in meta["sessions"])
+
+
 class _SessionClock:
     """Keeps an invocation's wall time in runner.json while it trains: the session is written
     with ``outcome="running"`` when it starts and its ``wall_seconds`` rewritten every
@@ -162,7 +167,7 @@ class _SessionClock:
     def write(self) -> None:
         with self._lock:
             self.session["wall_seconds"] = self.elapsed()
-            self.meta["wall_seconds"] = sum(float(s.get("wall_seconds", 0.0) or 0.0) for s in self.meta["sessions"])
+            self.meta["wall_seconds"] = _session_total(self.meta)
             _write_json(self.path, self.meta)
 
     def _beat(self) -> None:
@@ -330,7 +335,7 @@ def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | 
                    "environment failed" if isinstance(e, EnvironmentFailed) else
                    "interrupted" if isinstance(e, KeyboardInterrupt) else "failed")
         session.update(wall_seconds=clock.stop(), outcome=outcome, error=str(e) if outcome != "failed" else repr(e))
-        meta["wall_seconds"] = sum(s.get("wall_seconds", 0.0) for s in meta["sessions"])
+        meta["wall_seconds"] = _session_total(meta)
         meta["status"] = outcome
         if outcome == "interrupted":
             meta.pop("error", None)
@@ -342,7 +347,7 @@ def run_variant(run_dir: str, config, opts: Options, *, init=None, title: str | 
     session.update(wall_seconds=wall, compile_seconds=result.compile_seconds, run_seconds=result.run_seconds,
                    steps_run=result.steps_run, outcome="complete", **extra)
     for key in ("wall_seconds", "compile_seconds", "run_seconds"):
-        meta[key] = sum(float(s.get(key, 0.0) or 0.0) for s in meta["sessions"])
+        meta[key] = _session_total(meta, key)
     meta["status"] = "complete"
     meta.pop("error", None)
     meta["finished"] = _now()
