@@ -160,6 +160,10 @@ class Config:
     actor_lambda: float | None = None  # None: the H-step objective; a number: lam-weighted over 1..H
     value_kind: str = "q"  # "q" or "v" (the thesis)
     critic_target: str = "min"  # of a random pair of target critics: "min" or "mean"
+    # Optimism in imagination: every imagined reward gains beta times the model members' spread
+    # (the mean over state dimensions of the std over members of their normalised predicted changes),
+    # so the policy seeks out what the data does not yet pin down (sparse rewards). 0: off.
+    disagreement_bonus: float = 0.0
 
     # Stabilisers. layer_norm: LayerNorm before every hidden activation of the critics (SAC, mbac)
     # and models (mbac). grad_clip: clip every gradient to this global norm. reset_every: re-initialise
@@ -442,9 +446,15 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
         _require(c.env in KNOWN_TERMINATIONS, "termination", c.termination,
                  f"needs an env whose termination rule is known ({sorted(KNOWN_TERMINATIONS)}), not {c.env!r}; "
                  "use 'learned', or 'none' for an env that never terminates")
+    _require(is_num(c.disagreement_bonus) and c.disagreement_bonus >= 0, "disagreement_bonus",
+             c.disagreement_bonus, "must be a number >= 0")
     if c.algo != "mbac":
         _require(c.reset_every is None, "reset_every", c.reset_every, "applies to algo='mbac' only")
+        _require(c.disagreement_bonus == 0, "disagreement_bonus", c.disagreement_bonus,
+                 "applies to algo='mbac' only")
         return
+    _require(c.disagreement_bonus == 0 or c.ensemble_size >= 2, "disagreement_bonus", c.disagreement_bonus,
+             f"needs an ensemble to disagree (ensemble_size >= 2, got {c.ensemble_size})")
     _require(c.effective_replay == "uniform", "replay", c.replay,
              "algo='mbac' draws uniform minibatches (each model member its own); set replay='uniform' or 'auto'")
     _require(c.bounding == "invert", "bounding", c.bounding,

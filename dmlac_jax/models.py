@@ -96,7 +96,9 @@ class ModelEnsemble:
     ``termination_env``: the env whose known termination rule
     (:func:`~dmlac_jax.envs.termination.known_termination`, on observations scaled by ``obs_scale``)
     gives an imagined step's continuation ``1 - terminated(next_obs)``; None: the learned
-    continuation (``learned_termination``) or 1."""
+    continuation (``learned_termination``) or 1. ``disagreement_bonus`` (beta > 0): every imagined
+    reward gains ``beta * mean_i std_k mu_ki``, the members' spread of their normalised predicted
+    changes (every member is then evaluated on every sample; optimism where the data is thin)."""
 
     obs_dim: int
     action_low: tuple[float, ...]
@@ -112,6 +114,7 @@ class ModelEnsemble:
     learned_termination: bool = True
     termination_env: str | None = None
     obs_scale: tuple[float, ...] | None = None
+    disagreement_bonus: float = 0.0
 
     @property
     def net(self) -> DynamicsNet:
@@ -171,23 +174,35 @@ class ModelEnsemble:
         known rule, or 1 (``termination="none"``)."""
         chex.assert_rank([obs, action], 2)
         k_member, k_noise = jax.random.split(key)
-        if self.member == "mean":  # the members' mixture: its mean, variance and continuation
+        if self.member == "mean" or self.disagreement_bonus:  # every member on every sample
             tiled = lambda x: jnp.broadcast_to(x, (self.size,) + x.shape)  # noqa: E731
             means, log_vars, logits = self.apply_members(params, normalizer, tiled(obs), tiled(action))
+        if self.member == "mean":  # the members' mixture: its mean, variance and continuation
             mean = jnp.mean(means, axis=0)
             var = jnp.mean(jnp.exp(log_vars), axis=0) + jnp.var(means, axis=0)
             log_var, p_continue = jnp.log(var), jnp.mean(jax.nn.sigmoid(logits), axis=0)
+        elif self.disagreement_bonus:  # one random member per sample, from the members' outputs
+            member = jax.random.randint(k_member, obs.shape[:1], 0, self.size)
+            pick = lambda x: jnp.take_along_axis(x, member.reshape((1, -1) + (1,) * (x.ndim - 2)), 0)[0]  # noqa: E731
+            mean, log_var, p_continue = pick(means), pick(log_vars), jax.nn.sigmoid(pick(logits))
         else:
             mean, log_var, logit = self._random_members(params, normalizer, obs, action, k_member)
             p_continue = jax.nn.sigmoid(logit)
         y = mean + jnp.exp(0.5 * log_var) * jax.random.normal(k_noise, mean.shape) if self.gaussian else mean
         next_obs, reward = self.decode(normalizer, obs, y)
+        if self.disagreement_bonus:
+            reward = reward + self.disagreement_bonus * self.disagreement(means)
         if self.termination_env is not None:
             terminated = known_termination(self.termination_env, self.obs_scale)(next_obs)
             continuation = 1.0 - terminated.astype(next_obs.dtype)
         else:
             continuation = p_continue if self.learned_termination else jnp.ones_like(p_continue)
         return next_obs, reward, continuation
+
+    def disagreement(self, means: jax.Array) -> jax.Array:
+        """``[N]``: the members' spread ``mean_i std_k mu_ki`` of their normalised predicted changes
+        ``means [K, N, S+1]`` (the reward column left out)."""
+        return jnp.mean(jnp.std(means[..., :-1], axis=0), axis=-1)
 
     def _random_members(self, params, normalizer, obs, action, key):
         b, k = obs.shape[0], self.size

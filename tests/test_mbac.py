@@ -139,6 +139,48 @@ def test_random_member_step_gives_each_sample_one_whole_member():
     np.testing.assert_allclose(mean_next, every_obs.mean(0), rtol=1e-5, atol=1e-5)
 
 
+def test_disagreement_bonus_adds_the_members_spread_to_the_imagined_reward():
+    beta = 0.7
+    plain, bonus = _ensemble(gaussian=False), _ensemble(gaussian=False, disagreement_bonus=beta)
+    norm = _normalizer(np.random.default_rng(6))
+    params = plain.init_params(jax.random.PRNGKey(3))
+    b = 9
+    obs = jax.random.normal(jax.random.PRNGKey(1), (b, 3))
+    act = jax.random.uniform(jax.random.PRNGKey(2), (b, 1), minval=-2, maxval=2)
+    tiled = lambda x: jnp.broadcast_to(x, (4,) + x.shape)  # noqa: E731
+    mean, _, logit = plain.apply_members(params, norm, tiled(obs), tiled(act))
+    mean = np.asarray(mean, np.float64)
+    every_obs, every_r = plain.decode(norm, tiled(obs), jnp.asarray(mean, jnp.float32))
+    spread = np.mean(np.std(mean[..., :3], axis=0), axis=-1)  # [b]: numpy's population std over members
+    nxt, r, cont = jax.jit(bonus.step)(params, norm, obs, act, jax.random.PRNGKey(5))
+    chosen = []
+    for i in range(b):  # each sample: one whole member's next state and continuation, its reward plus the bonus
+        match = [k for k in range(4) if np.allclose(every_obs[k, i], nxt[i], atol=1e-5)
+                 and np.isclose(every_r[k, i] + beta * spread[i], r[i], atol=1e-5)
+                 and np.isclose(jax.nn.sigmoid(logit[k, i]), cont[i], atol=1e-6)]
+        assert len(match) == 1, (i, match)
+        chosen.append(match[0])
+    assert len(set(chosen)) > 1 and spread.min() > 1e-3
+    # Members that agree (every member a copy of member 0) give no bonus: the plain step's reward.
+    same = jax.tree.map(lambda x: jnp.broadcast_to(x[:1], x.shape), params)
+    _, r_same, _ = bonus.step(same, norm, obs, act, jax.random.PRNGKey(5))
+    _, r_plain, _ = plain.step(same, norm, obs, act, jax.random.PRNGKey(5))
+    np.testing.assert_allclose(r_same, r_plain, atol=1e-6)
+    # The bonus is differentiable in the action (the policy's pathwise gradient can seek it out).
+    g = jax.grad(lambda a: plain.disagreement(plain.apply_members(params, norm, tiled(obs), tiled(a))[0]).sum())(act)
+    assert np.all(np.isfinite(g)) and np.abs(g).max() > 0
+
+
+def test_disagreement_bonus_is_validated_and_off_by_default():
+    assert Config(algo="mbac").disagreement_bonus == 0.0
+    assert make_agent(Config(**TINY), 3, [-2.0], [2.0]).model.disagreement_bonus == 0.0
+    for kw, match in ((dict(algo="mbac", disagreement_bonus=-1.0), "must be a number >= 0"),
+                      (dict(algo="mbac", disagreement_bonus=1.0, ensemble_size=1), "ensemble_size >= 2"),
+                      (dict(algo="sac", disagreement_bonus=1.0), "algo='mbac' only")):
+        with pytest.raises(ValueError, match=f"Config.disagreement_bonus=.*{match}"):
+            Config(**kw)
+
+
 def _linear_world():
     """A known 1-D world for hand unrolls: s' = s + a, r = -s^2 - 0.1 a^2, continuation c(s)."""
     def model_step(obs, action, key, cont=lambda s: jnp.ones(s.shape[:-1])):
@@ -306,7 +348,8 @@ def _fill(agent, n=64, seed=0):
 
 @pytest.mark.parametrize("overrides", [dict(), dict(value_kind="v", policy_kind="deterministic",
                                                     model_kind="deterministic", model_member="mean",
-                                                    termination="none", actor_lambda=0.7, grad_clip=1.0)])
+                                                    termination="none", actor_lambda=0.7, grad_clip=1.0),
+                                       dict(disagreement_bonus=0.5)])
 def test_update_changes_every_learner_and_is_finite(overrides):
     agent = make_agent(Config(**{**TINY, **overrides}), 3, [-2.0], [2.0])
     state, replay = _fill(agent)

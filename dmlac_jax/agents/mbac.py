@@ -64,7 +64,7 @@ class MBAC(AgentBase):
                              tuple(c.model_hidden), c.model_activation, c.layer_norm, c.model_kind == "gaussian",
                              tuple(c.model_log_var_bounds), c.normalize, c.model_member,
                              c.termination == "learned", c.env if c.termination == "known" else None,
-                             c.obs_scale)
+                             c.obs_scale, c.disagreement_bonus)
 
     @property
     def networks(self) -> dict[str, nn.Module]:
