@@ -24,7 +24,8 @@ def _load(name):  # by path, under its own name: benchmarks/thesis has scripts o
     return module
 
 
-report, standard_run, spread, peer_sbx = _load("report"), _load("run"), _load("spread"), _load("peer_sbx")
+report, standard_run, spread = _load("report"), _load("run"), _load("spread")
+peer, peer_sbx, peer_rejax = _load("_peer"), _load("peer_sbx"), _load("peer_rejax")
 
 
 @pytest.mark.parametrize("name", ["pendulum-v1", "mountaincar-v0", "reacher-v5", "halfcheetah-v5"])
@@ -120,11 +121,11 @@ def test_evaluation_par_replays_the_protocols_own_episode_sets():
     assert table[0, 0] != table[0, 1]  # the sets differ
 
 
-def test_the_sbx_peer_runs_the_presets_sac_settings_and_evaluation():
+def test_the_peers_run_the_presets_sac_settings_and_evaluation():
     from dmlac_jax.envs import GymnasiumEnv
     from dmlac_jax.training.recorder import EVAL_SEED_BASE
 
-    c, s = Config.preset("pendulum-v1", algo="sac"), peer_sbx.SETTINGS["pendulum-v1"]
+    c, s = Config.preset("pendulum-v1", algo="sac"), peer.SAC_SETTINGS["pendulum-v1"]
     assert (s["total_steps"], s["eval_every"], s["eval_episodes"]) == (c.total_steps, c.eval_every, c.eval_episodes)
     assert s["net_arch"] == c.policy_hidden == (c.embed_dim,) + c.sa_hidden and c.activation == "relu"
     assert not c.embedding and c.num_critics == 2 and c.init_temperature == 1.0 and c.target_entropy is None
@@ -132,12 +133,8 @@ def test_the_sbx_peer_runs_the_presets_sac_settings_and_evaluation():
     assert (s["buffer_size"], s["learning_starts"], s["batch_size"], s["gradient_steps"]) == (
         c.replay_capacity, c.learning_starts, c.batch_size, c.updates_per_step)
     assert (s["tau"], s["gamma"], c.warmup) == (c.tau, c.discount, "uniform")
-    assert peer_sbx.EVAL_SEED_BASE == EVAL_SEED_BASE
-
-    class Constant:  # sbx's predict interface, one fixed action
-        def predict(self, obs, deterministic):
-            assert deterministic
-            return np.array([0.5], np.float32), None
+    assert peer.EVAL_SEED_BASE == EVAL_SEED_BASE
+    assert set(peer_rejax.GYMNAX_IDS) <= set(peer.SAC_SETTINGS) and peer_sbx.ALGO != peer_rejax.ALGO
 
     # The same start states as this library's evaluation: the first reset seeded, the rest continuing.
     env, returns, total = GymnasiumEnv("Pendulum-v1", seed=123, time_limit="standard"), [], 0.0
@@ -150,4 +147,5 @@ def test_the_sbx_peer_runs_the_presets_sac_settings_and_evaluation():
             total = 0.0
             env.reset()
     assert len(set(np.round(returns, 3))) == 3  # distinct start states
-    np.testing.assert_allclose(peer_sbx.evaluate(Constant(), "Pendulum-v1", 3, 123), np.mean(returns), rtol=1e-6)
+    constant = lambda obs: np.array([0.5], np.float32)  # noqa: E731
+    np.testing.assert_allclose(peer.evaluate(constant, "Pendulum-v1", 3, 123), np.mean(returns), rtol=1e-6)

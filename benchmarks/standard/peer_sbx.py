@@ -8,7 +8,7 @@ Usage (sbx lives in its own venv, ``.venv-sbx``: benchmarks/README.md)::
     .venv-sbx/bin/python benchmarks/standard/peer_sbx.py pendulum-v1 --seeds 10 --seed 100
 
 Settings: this library's ``Config.preset(task, algo="sac")`` translated to sbx's arguments
-(``SETTINGS``; ``tests/test_standard_benchmark.py`` checks them against the preset): policy and
+(``_peer.SAC_SETTINGS``, checked against the preset by ``tests/test_standard_benchmark.py``): policy and
 critics 128-128 ReLU, Adam 3e-4 for both and for the temperature (sbx's ``ent_coef="auto"``,
 initial 1, target entropy -dim A), two critics, B = 128, 5 updates per environment step,
 uniform random actions and no updates for the first 256 steps, replay 10,000, tau = 0.005,
@@ -22,7 +22,7 @@ of the Gymnasium env, the env of the seed with index ``i`` in its group (``--gro
 
 The seeds train one after another; each finished seed is kept in ``seed-<s>.json`` beside the
 group's ``evals.json``, so an interrupted run resumes at the first unfinished seed. This script
-imports only gymnasium, numpy and sbx: it runs without this library installed.
+imports only gymnasium, numpy, sbx and ``_peer.py``: it runs without this library installed.
 """
 
 from __future__ import annotations
@@ -36,41 +36,10 @@ import time
 
 import numpy as np
 
-_HERE = os.path.dirname(os.path.abspath(__file__))
-_ROOT = os.path.dirname(os.path.dirname(_HERE))
-DEFAULT_OUT = os.path.join(_ROOT, "docs", "standard")
-EVAL_SEED_BASE = 10_000  # dmlac_jax.training.recorder.EVAL_SEED_BASE
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _peer import DEFAULT_OUT, EVAL_SEED_BASE, SAC_SETTINGS, evaluate, group_dir, write_group  # noqa: E402
+
 ALGO = "sbx-sac"
-
-# Per task: the Gymnasium env, the budget and the preset's SAC settings in sbx's terms.
-SETTINGS = {
-    "pendulum-v1": dict(env_id="Pendulum-v1", total_steps=10_000, eval_every=1_000, eval_episodes=10,
-                        net_arch=(128, 128), learning_rate=3e-4, buffer_size=10_000, learning_starts=256,
-                        batch_size=128, tau=0.005, gamma=0.99, gradient_steps=5),
-}
-
-
-def evaluate(model, env_id: str, episodes: int, seed: int) -> float:
-    """Mean return of the deterministic policy over ``episodes`` episodes, the first reset seeded."""
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    try:
-        returns = []
-        obs, _ = env.reset(seed=seed)
-        while len(returns) < episodes:
-            total, done = 0.0, False
-            while not done:
-                action, _ = model.predict(obs, deterministic=True)
-                obs, reward, terminated, truncated, _ = env.step(action)
-                total += float(reward)
-                done = terminated or truncated
-            returns.append(total)
-            if len(returns) < episodes:
-                obs, _ = env.reset()
-        return float(np.mean(returns))
-    finally:
-        env.close()
 
 
 def train_seed(task: str, seed: int, index: int, s: dict) -> dict:
@@ -89,7 +58,8 @@ def train_seed(task: str, seed: int, index: int, s: dict) -> dict:
         model.learn(s["eval_every"], reset_num_timesteps=t == s["eval_every"], progress_bar=False)
         train_seconds += time.perf_counter() - t0
         steps.append(t)
-        returns.append(evaluate(model, s["env_id"], s["eval_episodes"], EVAL_SEED_BASE + t + index))
+        act = lambda obs: model.predict(obs, deterministic=True)[0]  # noqa: E731
+        returns.append(evaluate(act, s["env_id"], s["eval_episodes"], EVAL_SEED_BASE + t + index))
         print(f"[{ALGO}] {task} seed {seed}: step {t}, evaluation {returns[-1]:.1f}", flush=True)
     env.close()
     updates = (s["total_steps"] - s["learning_starts"]) * s["gradient_steps"]
@@ -98,7 +68,7 @@ def train_seed(task: str, seed: int, index: int, s: dict) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("task", choices=sorted(SETTINGS))
+    p.add_argument("task", choices=sorted(SAC_SETTINGS))
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--seed", type=int, default=0, help="first training seed")
     p.add_argument("--group", type=int, default=10, help="seeds per group (as run.py's --group: the evaluation "
@@ -106,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
     p.add_argument("--out-root", default=DEFAULT_OUT)
     args = p.parse_args(argv)
-    s = dict(SETTINGS[args.task])
+    s = dict(SAC_SETTINGS[args.task])
     if args.steps:
         s["total_steps"] = args.steps
     import sbx
@@ -114,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     command = "python benchmarks/standard/peer_sbx.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     for first in range(args.seed, args.seed + args.seeds, args.group):
         seeds = list(range(first, min(first + args.group, args.seed + args.seeds)))
-        run_dir = os.path.join(args.out_root, args.task, ALGO, f"seeds-{seeds[0]}-{seeds[-1]}")
+        run_dir = group_dir(args.out_root, args.task, ALGO, seeds)
         os.makedirs(run_dir, exist_ok=True)
         done = []
         for index, seed in enumerate(seeds):
@@ -140,8 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             "updates_per_second": float(np.median([r["updates"] / r["train_seconds"] for r in done])),
             "config": {**s, "sbx": sbx.__version__}, "command": command,
         }
-        with open(os.path.join(run_dir, "evals.json"), "w") as f:
-            json.dump(payload, f, indent=1)
+        write_group(run_dir, payload)
         finals = ", ".join(f"{r['returns'][-1]:.0f}" for r in done)
         print(f"{run_dir}: {payload['wall_seconds']:.0f} s, final returns {finals}", flush=True)
     return 0

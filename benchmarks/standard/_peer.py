@@ -1,0 +1,59 @@
+"""What the standard protocol's peer runs (``peer_sbx.py``, ``peer_rejax.py``) share: the preset's
+SAC settings per task, the evaluation protocol of ``run.py`` and the group files ``report.py``
+reads. Imports only numpy and gymnasium, so it runs in the peers' own venvs."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+DEFAULT_OUT = os.path.join(os.path.dirname(os.path.dirname(_HERE)), "docs", "standard")
+EVAL_SEED_BASE = 10_000  # dmlac_jax.training.recorder.EVAL_SEED_BASE
+
+# Per task: the Gymnasium env, the budget and ``Config.preset(task, algo="sac")``'s settings
+# (tests/test_standard_benchmark.py checks them against the preset).
+SAC_SETTINGS = {
+    "pendulum-v1": dict(env_id="Pendulum-v1", total_steps=10_000, eval_every=1_000, eval_episodes=10,
+                        net_arch=(128, 128), learning_rate=3e-4, buffer_size=10_000, learning_starts=256,
+                        batch_size=128, tau=0.005, gamma=0.99, gradient_steps=5),
+}
+
+
+def evaluate(act, env_id: str, episodes: int, seed: int) -> float:
+    """Mean return of the policy ``act(obs [S]) -> action [A]`` over ``episodes`` episodes of the
+    Gymnasium env ``env_id`` (its standard time limit), the first reset seeded with ``seed`` and
+    later resets continuing its RNG, as ``run.py``'s evaluation does."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    try:
+        returns = []
+        obs, _ = env.reset(seed=seed)
+        while len(returns) < episodes:
+            total, done = 0.0, False
+            while not done:
+                action = np.clip(np.asarray(act(obs), np.float32), env.action_space.low, env.action_space.high)
+                obs, reward, terminated, truncated, _ = env.step(action)
+                total += float(reward)
+                done = terminated or truncated
+            returns.append(total)
+            if len(returns) < episodes:
+                obs, _ = env.reset()
+        return float(np.mean(returns))
+    finally:
+        env.close()
+
+
+def group_dir(out_root: str, task: str, algo: str, seeds: list[int]) -> str:
+    return os.path.join(out_root, task, algo, f"seeds-{seeds[0]}-{seeds[-1]}")
+
+
+def write_group(run_dir: str, payload: dict) -> None:
+    """``evals.json`` as ``run.py`` writes it (``task``, ``algo``, ``seeds``, ``step``, ``returns``
+    ``[seeds, evaluations]``, ``wall_seconds``, ``updates_per_second``, ``config``, ``command``)."""
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "evals.json"), "w") as f:
+        json.dump(payload, f, indent=1)
