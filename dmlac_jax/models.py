@@ -97,8 +97,9 @@ class ModelEnsemble:
     (:func:`~dmlac_jax.envs.termination.known_termination`, on observations scaled by ``obs_scale``)
     gives an imagined step's continuation ``1 - terminated(next_obs)``; None: the learned
     continuation (``learned_termination``) or 1. ``disagreement_bonus`` (beta > 0): every imagined
-    reward gains ``beta * mean_i std_k mu_ki``, the members' spread of their normalised predicted
-    changes (every member is then evaluated on every sample; optimism where the data is thin)."""
+    reward gains ``beta * mean_i std_k mu_ki``, the members' spread of their predicted changes
+    (:meth:`disagreement`; optimism where the data is thin); every member is then evaluated on
+    every sample and the random member drawn per sample from their outputs."""
 
     obs_dim: int
     action_low: tuple[float, ...]
@@ -199,10 +200,20 @@ class ModelEnsemble:
             continuation = p_continue if self.learned_termination else jnp.ones_like(p_continue)
         return next_obs, reward, continuation
 
-    def disagreement(self, means: jax.Array) -> jax.Array:
-        """``[N]``: the members' spread ``mean_i std_k mu_ki`` of their normalised predicted changes
-        ``means [K, N, S+1]`` (the reward column left out)."""
-        return jnp.mean(jnp.std(means[..., :-1], axis=0), axis=-1)
+    @staticmethod
+    def disagreement(means: jax.Array) -> jax.Array:
+        """``[N]``: the members' spread ``mean_i std_k mu_ki`` of their predicted changes ``means
+        [K, N, S+1]`` in the model's units (normalised with ``normalize``; the reward column left
+        out). The std is ``sqrt(var + 1e-12)``: finite gradients where the members agree."""
+        return jnp.mean(jnp.sqrt(jnp.var(means[..., :-1], axis=0) + 1e-12), axis=-1)
+
+    def bonus(self, params: Any, normalizer: Normalizer, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """``[B]``: ``disagreement_bonus`` times the members' :meth:`disagreement` at ``obs [B, S]``,
+        ``action [B, A]`` (every member on every sample): the optimism a real transition's reward
+        gains in the critics' targets, as :meth:`step` adds it to imagined rewards."""
+        tiled = lambda x: jnp.broadcast_to(x, (self.size,) + x.shape)  # noqa: E731
+        means, _, _ = self.apply_members(params, normalizer, tiled(obs), tiled(action))
+        return self.disagreement_bonus * self.disagreement(means)
 
     def _random_members(self, params, normalizer, obs, action, key):
         b, k = obs.shape[0], self.size

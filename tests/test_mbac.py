@@ -139,20 +139,24 @@ def test_random_member_step_gives_each_sample_one_whole_member():
     np.testing.assert_allclose(mean_next, every_obs.mean(0), rtol=1e-5, atol=1e-5)
 
 
-def test_disagreement_bonus_adds_the_members_spread_to_the_imagined_reward():
+@pytest.mark.parametrize("gaussian", [False, True])
+def test_disagreement_bonus_adds_the_members_spread_to_the_imagined_reward(gaussian):
     beta = 0.7
-    plain, bonus = _ensemble(gaussian=False), _ensemble(gaussian=False, disagreement_bonus=beta)
+    plain = _ensemble(gaussian=gaussian)
+    bonus = _ensemble(gaussian=gaussian, disagreement_bonus=beta)
     norm = _normalizer(np.random.default_rng(6))
     params = plain.init_params(jax.random.PRNGKey(3))
     b = 9
     obs = jax.random.normal(jax.random.PRNGKey(1), (b, 3))
     act = jax.random.uniform(jax.random.PRNGKey(2), (b, 1), minval=-2, maxval=2)
     tiled = lambda x: jnp.broadcast_to(x, (4,) + x.shape)  # noqa: E731
-    mean, _, logit = plain.apply_members(params, norm, tiled(obs), tiled(act))
-    mean = np.asarray(mean, np.float64)
-    every_obs, every_r = plain.decode(norm, tiled(obs), jnp.asarray(mean, jnp.float32))
-    spread = np.mean(np.std(mean[..., :3], axis=0), axis=-1)  # [b]: numpy's population std over members
-    nxt, r, cont = jax.jit(bonus.step)(params, norm, obs, act, jax.random.PRNGKey(5))
+    mean, log_var, logit = plain.apply_members(params, norm, tiled(obs), tiled(act))
+    key = jax.random.PRNGKey(5)
+    eps = jax.random.normal(jax.random.split(key)[1], (b, 4)) if gaussian else jnp.zeros((b, 4))
+    y = mean + jnp.exp(0.5 * log_var) * eps  # [4, b, 4]: every member's prediction with the step's noise
+    every_obs, every_r = plain.decode(norm, tiled(obs), y)
+    spread = np.mean(np.std(np.asarray(mean, np.float64)[..., :3], axis=0), axis=-1)  # [b]: population std
+    nxt, r, cont = jax.jit(bonus.step)(params, norm, obs, act, key)
     chosen = []
     for i in range(b):  # each sample: one whole member's next state and continuation, its reward plus the bonus
         match = [k for k in range(4) if np.allclose(every_obs[k, i], nxt[i], atol=1e-5)
@@ -161,14 +165,40 @@ def test_disagreement_bonus_adds_the_members_spread_to_the_imagined_reward():
         assert len(match) == 1, (i, match)
         chosen.append(match[0])
     assert len(set(chosen)) > 1 and spread.min() > 1e-3
-    # Members that agree (every member a copy of member 0) give no bonus: the plain step's reward.
+    np.testing.assert_allclose(bonus.bonus(params, norm, obs, act), beta * spread, rtol=1e-5)
+    # With the members' mixture the bonus is added to the mixture's reward.
+    mixed = _ensemble(gaussian=gaussian, member="mean", disagreement_bonus=beta)
+    _, r_mixed, _ = mixed.step(params, norm, obs, act, key)
+    _, r_mixture, _ = _ensemble(gaussian=gaussian, member="mean").step(params, norm, obs, act, key)
+    np.testing.assert_allclose(r_mixed, r_mixture + beta * spread, atol=1e-5)
+    # Members that agree (every member a copy of member 0) give no bonus, and a finite gradient.
     same = jax.tree.map(lambda x: jnp.broadcast_to(x[:1], x.shape), params)
-    _, r_same, _ = bonus.step(same, norm, obs, act, jax.random.PRNGKey(5))
-    _, r_plain, _ = plain.step(same, norm, obs, act, jax.random.PRNGKey(5))
-    np.testing.assert_allclose(r_same, r_plain, atol=1e-6)
+    _, r_same, _ = bonus.step(same, norm, obs, act, key)
+    _, r_plain, _ = plain.step(same, norm, obs, act, key)
+    np.testing.assert_allclose(r_same, r_plain, atol=1e-5)
+    g_same = jax.grad(lambda a: bonus.bonus(same, norm, obs, a).sum())(act)
+    assert np.all(np.isfinite(g_same))
     # The bonus is differentiable in the action (the policy's pathwise gradient can seek it out).
-    g = jax.grad(lambda a: plain.disagreement(plain.apply_members(params, norm, tiled(obs), tiled(a))[0]).sum())(act)
+    g = jax.grad(lambda a: bonus.bonus(params, norm, obs, a).sum())(act)
     assert np.all(np.isfinite(g)) and np.abs(g).max() > 0
+
+
+def test_disagreement_bonus_raises_the_q_targets_of_real_transitions_by_their_bonus():
+    # n_step = 1: the Q target r + gamma (1 - d) Q'(s', a') imagines nothing, so the bonus enters
+    # through the real reward: with the same key (same model update, batch and next actions) the
+    # mean target moves by the mean bonus of the batch under the updated model.
+    cfg = dict(TINY, n_step=1)
+    plain = make_agent(Config(**cfg), 3, [-2.0], [2.0])
+    bonus = make_agent(Config(**cfg, disagreement_bonus=2.0), 3, [-2.0], [2.0])
+    state, replay = _fill(plain)
+    key = jax.random.PRNGKey(1)
+    new, _, m_plain = jax.jit(plain.update_once)(state, replay, key)
+    _, _, m_bonus = jax.jit(bonus.update_once)(state, replay, key)
+    batch = plain.replay_buffer.sample_uniform(replay, jax.random.split(key, 6)[1], cfg["batch_size"]).batch
+    expected = bonus.model.bonus(new.model.params, new.model.normalizer, batch.obs, batch.action)
+    assert float(jnp.mean(expected)) > 1e-3
+    np.testing.assert_allclose(float(m_bonus["value_target"] - m_plain["value_target"]), float(jnp.mean(expected)),
+                               rtol=1e-4, atol=1e-6)
 
 
 def test_disagreement_bonus_is_validated_and_off_by_default():

@@ -123,6 +123,7 @@ def test_evaluation_par_replays_the_protocols_own_episode_sets():
 
 def test_the_peers_run_the_presets_sac_settings_and_evaluation():
     from dmlac_jax.envs import GymnasiumEnv
+    from dmlac_jax.config import eval_env_id
     from dmlac_jax.training.recorder import EVAL_SEED_BASE
 
     c, s = Config.preset("pendulum-v1", algo="sac"), peer.SAC_SETTINGS["pendulum-v1"]
@@ -133,8 +134,15 @@ def test_the_peers_run_the_presets_sac_settings_and_evaluation():
     assert (s["buffer_size"], s["learning_starts"], s["batch_size"], s["gradient_steps"]) == (
         c.replay_capacity, c.learning_starts, c.batch_size, c.updates_per_step)
     assert (s["tau"], s["gamma"], c.warmup) == (c.tau, c.discount, "uniform")
+    assert (c.effective_replay, c.n_step, c.effective_time_limit, c.effective_exploration) == (
+        "uniform", 1, "standard", "none")
+    assert c.grad_clip is None and not c.layer_norm and eval_env_id(c) == s["env_id"]
     assert peer.EVAL_SEED_BASE == EVAL_SEED_BASE
     assert set(peer_rejax.GYMNAX_IDS) <= set(peer.SAC_SETTINGS) and peer_sbx.ALGO != peer_rejax.ALGO
+    assert peer.DEFAULT_GROUP == standard_run.make_parser().parse_args(["pendulum-v1"]).group
+    assert peer.groups(100, 5, 2) == [[100, 101], [102, 103], [104]]
+    assert peer.updates_per_seed(s) == (c.total_steps - c.learning_starts) * c.updates_per_step
+    assert peer.same_settings(json.loads(json.dumps(s)), s) and not peer.same_settings({**s, "tau": 0.01}, s)
 
     # The same start states as this library's evaluation: the first reset seeded, the rest continuing.
     env, returns, total = GymnasiumEnv("Pendulum-v1", seed=123, time_limit="standard"), [], 0.0

@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 
 import numpy as np
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.dirname(_HERE)), "docs", "standard")
 EVAL_SEED_BASE = 10_000  # dmlac_jax.training.recorder.EVAL_SEED_BASE
+DEFAULT_GROUP = 5  # run.py's --group: seed i of a group is evaluated on EVAL_SEED_BASE + t + i
 
 # Per task: the Gymnasium env, the budget and ``Config.preset(task, algo="sac")``'s settings
 # (tests/test_standard_benchmark.py checks them against the preset).
@@ -51,9 +53,48 @@ def group_dir(out_root: str, task: str, algo: str, seeds: list[int]) -> str:
     return os.path.join(out_root, task, algo, f"seeds-{seeds[0]}-{seeds[-1]}")
 
 
-def write_group(run_dir: str, payload: dict) -> None:
-    """``evals.json`` as ``run.py`` writes it (``task``, ``algo``, ``seeds``, ``step``, ``returns``
-    ``[seeds, evaluations]``, ``wall_seconds``, ``updates_per_second``, ``config``, ``command``)."""
-    os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "evals.json"), "w") as f:
+def groups(first: int, count: int, group: int) -> list[list[int]]:
+    """The training seeds ``first .. first + count - 1`` cut into groups of ``group``, as ``run.py``
+    cuts them (a seed's index in its group picks its evaluation seeds)."""
+    if count < 1 or group < 1:
+        raise SystemExit(f"--seeds and --group must be positive, got {count} and {group}")
+    return [list(range(g, min(g + group, first + count))) for g in range(first, first + count, group)]
+
+
+def updates_per_seed(s: dict) -> int:
+    """Gradient updates of one seed: ``gradient_steps`` per environment step after the warm-up."""
+    return (s["total_steps"] - s["learning_starts"]) * s["gradient_steps"]
+
+
+def settings(task: str, steps: int | None) -> dict:
+    """The task's settings, ``steps`` replacing the budget."""
+    s = dict(SAC_SETTINGS[task])
+    if steps is not None:
+        if steps < s["eval_every"]:
+            raise SystemExit(f"--steps must be at least the evaluation interval {s['eval_every']}, got {steps}")
+        s["total_steps"] = steps
+    return s
+
+
+def same_settings(a: dict, b: dict) -> bool:
+    """Equal once both are JSON (tuples read back as lists)."""
+    return json.loads(json.dumps(a)) == json.loads(json.dumps(b))
+
+
+def command_line(script: str, argv: list[str]) -> str:
+    return f"python benchmarks/standard/{script} " + " ".join(shlex.quote(a) for a in argv)
+
+
+def write_json(path: str, payload: dict) -> None:
+    """Write ``payload`` to ``path`` atomically (a killed process leaves the old file or none)."""
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path + ".tmp", "w") as f:
         json.dump(payload, f, indent=1)
+    os.replace(path + ".tmp", path)
+
+
+def write_group(run_dir: str, payload: dict) -> None:
+    """``evals.json`` with ``run.py``'s fields: ``task``, ``algo``, ``seeds``, ``step``, ``returns``
+    ``[seeds, evaluations]``, ``wall_seconds`` (the group's, evaluations included), ``run_seconds``,
+    ``compile_seconds``, ``updates`` and ``updates_per_second`` (of each seed), ``config``, ``command``."""
+    write_json(os.path.join(run_dir, "evals.json"), payload)

@@ -6,21 +6,27 @@ algorithm ``rejax-sac``.
 
 Usage (rejax needs gymnax, which lives in its own venv, ``.venv-peer``: benchmarks/README.md)::
 
-    .venv-peer/bin/python benchmarks/standard/peer_rejax.py pendulum-v1 --seeds 10 --seed 100
+    .venv-peer/bin/python benchmarks/standard/peer_rejax.py pendulum-v1 --seeds 10 --seed 100 --group 10
 
 Settings: ``_peer.SAC_SETTINGS`` (the preset's ``algo="sac"``) in rejax's terms: one env,
 ``num_epochs`` = 5 updates per environment step, B = 128, replay 10,000, no updates for the first
-256 steps (``fill_buffer``), policy and critics 128-128 ReLU, Adam 3e-4, ``polyak`` = 1 - tau,
-gamma = 0.99, two critics, temperature from 1 towards -dim A. What stays rejax's own:
-its warm-up acts with the (untrained) policy, not uniform actions; each update steps the actor,
-then the critics, then the temperature, the actor against the critics before their step; its
-log-std bounds are (-10, 2); and gymnax's Pendulum ends every episode after 200 steps with
-``done``, so rejax does not bootstrap at the time limit (the preset does).
+256 steps (``fill_buffer``), policy and critics 128-128 ReLU, Adam 3e-4, gamma = 0.99, two
+critics, temperature from 1 towards -dim A. rejax moves its target critics once per environment
+step, so ``polyak = (1 - tau) ** 5`` tracks as fast as the preset's five soft updates of tau.
+What stays rejax's own: its warm-up acts with the (untrained) policy, not uniform actions; each
+update steps the actor (against the critics before their step), then the critics, then the
+temperature, whose loss is ``-alpha (log pi + H)`` (this library's and sbx's: ``-log alpha (...)``);
+minibatches are drawn without replacement; it clips the log-std to (-10, 2) where this library
+squashes it into (-5, 2); flax's default kernel initialisation; and gymnax's Pendulum ends every
+episode after 200 steps with ``done``, so rejax does not bootstrap at the time limit (the preset
+does).
 
 Evaluation: rejax's training scan hands back the policy's parameters every ``eval_every`` steps
 (its ``eval_callback``); after training, each snapshot plays 10 episodes of the Gymnasium env with
-its deterministic action ``loc + scale tanh(mean)``, seed ``i`` of the group first reset with
-10,000 + t + i at step t (``_peer.evaluate``), the same episodes as every other algorithm.
+its deterministic action ``loc + scale tanh(mean)``, the seed with index ``i`` in its group
+(``--group``, as ``run.py``'s) first reset with 10,000 + t + i at step t (``_peer.evaluate``): the
+same episodes as every other algorithm. ``wall_seconds`` counts compilation, training and these
+evaluations.
 """
 
 from __future__ import annotations
@@ -28,28 +34,30 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import os
-import shlex
 import sys
 import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _peer import DEFAULT_OUT, EVAL_SEED_BASE, SAC_SETTINGS, evaluate, group_dir, write_group  # noqa: E402
+from _peer import (DEFAULT_GROUP, DEFAULT_OUT, EVAL_SEED_BASE, SAC_SETTINGS, command_line, evaluate,  # noqa: E402
+                   group_dir, groups, settings, updates_per_seed, write_group)
 
 ALGO = "rejax-sac"
 GYMNAX_IDS = {"pendulum-v1": "Pendulum-v1"}
 
 
 def make_algo(task: str, s: dict):
+    """rejax's SAC at the settings ``s``, returning the policy's parameters at every evaluation."""
     from rejax import SAC
 
-    return SAC.create(env=GYMNAX_IDS[task], num_envs=1, total_timesteps=s["total_steps"],
+    algo = SAC.create(env=GYMNAX_IDS[task], num_envs=1, total_timesteps=s["total_steps"],
                       eval_freq=s["eval_every"], skip_initial_evaluation=True, learning_rate=s["learning_rate"],
                       gamma=s["gamma"], buffer_size=s["buffer_size"], fill_buffer=s["learning_starts"],
-                      batch_size=s["batch_size"], num_epochs=s["gradient_steps"], polyak=1.0 - s["tau"],
-                      target_update_freq=1, hidden_layer_sizes=tuple(s["net_arch"]),
-                      agent_kwargs=dict(activation="relu"))
+                      batch_size=s["batch_size"], num_epochs=s["gradient_steps"],
+                      polyak=(1.0 - s["tau"]) ** s["gradient_steps"], target_update_freq=1,
+                      hidden_layer_sizes=tuple(s["net_arch"]), agent_kwargs=dict(activation="relu"))
+    return algo.replace(eval_callback=lambda algo, ts, rng: ts.actor_ts.params)
 
 
 def deterministic_act(algo):
@@ -71,46 +79,47 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("task", choices=sorted(GYMNAX_IDS))
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--seed", type=int, default=0, help="first training seed (the vmapped seeds' PRNG keys)")
+    p.add_argument("--group", type=int, default=DEFAULT_GROUP,
+                   help="seeds per group, as run.py's --group (a seed's index in its group picks its evaluation seeds)")
     p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
     p.add_argument("--out-root", default=DEFAULT_OUT)
     args = p.parse_args(argv)
     import jax
 
-
-    s = dict(SAC_SETTINGS[args.task])
-    if args.steps:
-        s["total_steps"] = args.steps
-    seeds = list(range(args.seed, args.seed + args.seeds))
-    command = "python benchmarks/standard/peer_rejax.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-
+    s = settings(args.task, args.steps)
+    command = command_line("peer_rejax.py", argv if argv is not None else sys.argv[1:])
     algo = make_algo(args.task, s)
-    algo = algo.replace(eval_callback=lambda algo, ts, rng: ts.actor_ts.params)  # snapshots, evaluated below
-    keys = jax.numpy.stack([jax.random.PRNGKey(seed) for seed in seeds])
-    t0 = time.perf_counter()
-    program = jax.jit(jax.vmap(algo.train)).lower(keys).compile()
-    compile_seconds = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    _, snapshots = jax.block_until_ready(program(keys))  # leaves [seeds, evaluations, ...]
-    run_seconds = time.perf_counter() - t0
-
     act = deterministic_act(algo)
     steps = list(range(s["eval_every"], s["total_steps"] + 1, s["eval_every"]))
-    returns = [[evaluate(lambda obs: np.asarray(act(jax.tree.map(lambda x: x[i, k], snapshots), obs)),
-                         s["env_id"], s["eval_episodes"], EVAL_SEED_BASE + t + i)
-                for k, t in enumerate(steps)] for i in range(len(seeds))]
-    updates = (s["total_steps"] - s["learning_starts"]) * s["gradient_steps"]
-    payload = {
-        "task": args.task, "algo": ALGO, "seeds": seeds, "step": steps, "returns": returns,
-        "wall_seconds": compile_seconds + run_seconds, "run_seconds": run_seconds,
-        "compile_seconds": compile_seconds, "updates": updates * len(seeds),
-        "updates_per_second": updates / run_seconds,  # of each seed, the seeds vmapped together
-        "config": {**s, "rejax": importlib.metadata.version("rejax")},
-        "command": command,
-    }
-    run_dir = group_dir(args.out_root, args.task, ALGO, seeds)
-    write_group(run_dir, payload)
-    finals = ", ".join(f"{r[-1]:.0f}" for r in returns)
-    print(f"{run_dir}: compile {compile_seconds:.0f} s, run {run_seconds:.0f} s, final returns {finals}", flush=True)
+    for seeds in groups(args.seed, args.seeds, args.group):
+        t_start = time.perf_counter()
+        keys = jax.numpy.stack([jax.random.PRNGKey(seed) for seed in seeds])
+        program = jax.jit(jax.vmap(algo.train)).lower(keys).compile()
+        compile_seconds = time.perf_counter() - t_start
+        t0 = time.perf_counter()
+        _, snapshots = jax.block_until_ready(program(keys))  # leaves [seeds, evaluations, ...]
+        run_seconds = time.perf_counter() - t0
+        returns = []
+        for i in range(len(seeds)):
+            row = []
+            for k, t in enumerate(steps):
+                params = jax.tree.map(lambda x: x[i, k], snapshots)  # noqa: B023 (used at once)
+                row.append(evaluate(lambda obs: np.asarray(act(params, obs)), s["env_id"], s["eval_episodes"],
+                                    EVAL_SEED_BASE + t + i))
+            returns.append(row)
+        updates = updates_per_seed(s)
+        payload = {
+            "task": args.task, "algo": ALGO, "seeds": seeds, "step": steps, "returns": returns,
+            "wall_seconds": time.perf_counter() - t_start, "run_seconds": run_seconds,
+            "compile_seconds": compile_seconds, "updates": updates,
+            "updates_per_second": updates / run_seconds,  # of each seed, the group's seeds vmapped together
+            "config": {**s, "rejax": importlib.metadata.version("rejax")}, "command": command,
+        }
+        run_dir = group_dir(args.out_root, args.task, ALGO, seeds)
+        write_group(run_dir, payload)
+        finals = ", ".join(f"{r[-1]:.0f}" for r in returns)
+        print(f"{run_dir}: compile {compile_seconds:.0f} s, run {run_seconds:.0f} s, final returns {finals}",
+              flush=True)
     return 0
 
 

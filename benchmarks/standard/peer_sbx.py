@@ -5,16 +5,18 @@ where ``report.py`` picks it up as the algorithm ``sbx-sac``.
 
 Usage (sbx lives in its own venv, ``.venv-sbx``: benchmarks/README.md)::
 
-    .venv-sbx/bin/python benchmarks/standard/peer_sbx.py pendulum-v1 --seeds 10 --seed 100
+    .venv-sbx/bin/python benchmarks/standard/peer_sbx.py pendulum-v1 --seeds 10 --seed 100 --group 10
 
 Settings: this library's ``Config.preset(task, algo="sac")`` translated to sbx's arguments
 (``_peer.SAC_SETTINGS``, checked against the preset by ``tests/test_standard_benchmark.py``): policy and
 critics 128-128 ReLU, Adam 3e-4 for both and for the temperature (sbx's ``ent_coef="auto"``,
 initial 1, target entropy -dim A), two critics, B = 128, 5 updates per environment step,
 uniform random actions and no updates for the first 256 steps, replay 10,000, tau = 0.005,
-gamma = 0.99, Gymnasium's time limit (sbx bootstraps truncations, not terminations). What stays
-sbx's own: its log-std bounds (-20, 2) against the preset's (-5, 2), and its seeding of torch,
-numpy and the env from the training seed.
+gamma = 0.99, a soft target update after every gradient step, Gymnasium's time limit (sbx
+bootstraps truncations, not terminations). What stays sbx's own: it clips the log-std to
+(-20, 2) where this library squashes it into (-5, 2); flax's default kernel initialisation
+(``lecun_normal``) where this library uses a fan-in variance scaling; its seeding of the env,
+numpy and its PRNG from the training seed.
 
 Evaluation, as ``run.py``'s: every ``eval_every`` steps the deterministic policy plays 10 episodes
 of the Gymnasium env, the env of the seed with index ``i`` in its group (``--group``, as in
@@ -30,20 +32,21 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import sys
 import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _peer import DEFAULT_OUT, EVAL_SEED_BASE, SAC_SETTINGS, evaluate, group_dir, write_group  # noqa: E402
+from _peer import (DEFAULT_GROUP, DEFAULT_OUT, EVAL_SEED_BASE, SAC_SETTINGS, command_line, evaluate,  # noqa: E402
+                   group_dir, groups, same_settings, settings, updates_per_seed, write_group, write_json)
 
 ALGO = "sbx-sac"
 
 
 def train_seed(task: str, seed: int, index: int, s: dict) -> dict:
-    """One training seed: its evaluation returns at every ``eval_every`` steps and its timings."""
+    """One training seed (``index``: its place in its group): its evaluation returns at every
+    ``eval_every`` steps and its training time (evaluations excluded)."""
     import gymnasium as gym
     from sbx import SAC
 
@@ -62,8 +65,7 @@ def train_seed(task: str, seed: int, index: int, s: dict) -> dict:
         returns.append(evaluate(act, s["env_id"], s["eval_episodes"], EVAL_SEED_BASE + t + index))
         print(f"[{ALGO}] {task} seed {seed}: step {t}, evaluation {returns[-1]:.1f}", flush=True)
     env.close()
-    updates = (s["total_steps"] - s["learning_starts"]) * s["gradient_steps"]
-    return {"seed": seed, "step": steps, "returns": returns, "train_seconds": train_seconds, "updates": updates}
+    return {"seed": seed, "step": steps, "returns": returns, "train_seconds": train_seconds}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,43 +73,38 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("task", choices=sorted(SAC_SETTINGS))
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--seed", type=int, default=0, help="first training seed")
-    p.add_argument("--group", type=int, default=10, help="seeds per group (as run.py's --group: the evaluation "
-                   "seeds follow each seed's index in its group)")
+    p.add_argument("--group", type=int, default=DEFAULT_GROUP,
+                   help="seeds per group, as run.py's --group (a seed's index in its group picks its evaluation seeds)")
     p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
     p.add_argument("--out-root", default=DEFAULT_OUT)
     args = p.parse_args(argv)
-    s = dict(SAC_SETTINGS[args.task])
-    if args.steps:
-        s["total_steps"] = args.steps
+    s = settings(args.task, args.steps)
     import sbx
 
-    command = "python benchmarks/standard/peer_sbx.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
-    for first in range(args.seed, args.seed + args.seeds, args.group):
-        seeds = list(range(first, min(first + args.group, args.seed + args.seeds)))
+    command = command_line("peer_sbx.py", argv if argv is not None else sys.argv[1:])
+    for seeds in groups(args.seed, args.seeds, args.group):
         run_dir = group_dir(args.out_root, args.task, ALGO, seeds)
-        os.makedirs(run_dir, exist_ok=True)
         done = []
         for index, seed in enumerate(seeds):
             path = os.path.join(run_dir, f"seed-{seed}.json")
             if os.path.exists(path):
                 with open(path) as f:
                     record = json.load(f)
-                if record["settings"] != s:
+                if not same_settings(record["settings"], s):
                     raise SystemExit(f"{path} holds a run of other settings; delete it or use another --out-root")
             else:
                 t0 = time.perf_counter()
                 record = {**train_seed(args.task, seed, index, s), "settings": s}
                 record["wall_seconds"] = time.perf_counter() - t0
-                with open(path, "w") as f:
-                    json.dump(record, f, indent=1)
+                write_json(path, record)
             done.append(record)
+        updates = updates_per_seed(s)
         payload = {
             "task": args.task, "algo": ALGO, "seeds": seeds, "step": done[0]["step"],
             "returns": [r["returns"] for r in done],
             "wall_seconds": sum(r["wall_seconds"] for r in done),
             "run_seconds": sum(r["train_seconds"] for r in done), "compile_seconds": None,
-            "updates": sum(r["updates"] for r in done),
-            "updates_per_second": float(np.median([r["updates"] / r["train_seconds"] for r in done])),
+            "updates": updates, "updates_per_second": float(np.median([updates / r["train_seconds"] for r in done])),
             "config": {**s, "sbx": sbx.__version__}, "command": command,
         }
         write_group(run_dir, payload)

@@ -60,11 +60,13 @@ class MBAC(AgentBase):
     @property
     def model(self) -> ModelEnsemble:
         c = self.config
-        return ModelEnsemble(self.obs_dim, self.action_low, self.action_high, c.ensemble_size,
-                             tuple(c.model_hidden), c.model_activation, c.layer_norm, c.model_kind == "gaussian",
-                             tuple(c.model_log_var_bounds), c.normalize, c.model_member,
-                             c.termination == "learned", c.env if c.termination == "known" else None,
-                             c.obs_scale, c.disagreement_bonus)
+        return ModelEnsemble(self.obs_dim, self.action_low, self.action_high, size=c.ensemble_size,
+                             hidden=tuple(c.model_hidden), activation=c.model_activation, layer_norm=c.layer_norm,
+                             gaussian=c.model_kind == "gaussian", log_var_bounds=tuple(c.model_log_var_bounds),
+                             normalize=c.normalize, member=c.model_member,
+                             learned_termination=c.termination == "learned",
+                             termination_env=c.env if c.termination == "known" else None, obs_scale=c.obs_scale,
+                             disagreement_bonus=c.disagreement_bonus)
 
     @property
     def networks(self) -> dict[str, nn.Module]:
@@ -192,8 +194,12 @@ class MBAC(AgentBase):
         current_policy = partial(self.policy_sample, state.policy.params)
         target_critic = partial(self.critic_values, state.critic.target_params)
         if c.value_kind == "q":
+            reward = b.reward
+            if c.disagreement_bonus:  # the real transition's optimism, as imagined rewards carry it
+                reward = reward + self.model.bonus(jax.lax.stop_gradient(model.params), model.normalizer,
+                                                   b.obs, b.action)
             targets = losses.imagined_q_targets(
-                b.reward, b.next_obs, b.terminated, c.n_step, c.lam, alpha, c.discount, k_target,
+                reward, b.next_obs, b.terminated, c.n_step, c.lam, alpha, c.discount, k_target,
                 policy_sample=current_policy, model_step=model_step,
                 bootstrap_q=lambda s, a: self.pair_value(target_critic(s, a), k_pair))
         else:
