@@ -82,7 +82,12 @@ def same_settings(a: dict, b: dict) -> bool:
 
 
 def command_line(script: str, argv: list[str]) -> str:
-    return f"python benchmarks/standard/{script} " + " ".join(shlex.quote(a) for a in argv)
+    """The command as run from the repository root, with the interpreter of the peer's venv."""
+    import sys
+
+    root = os.path.dirname(os.path.dirname(_HERE))
+    python = os.path.relpath(sys.executable, root) if sys.executable.startswith(root + os.sep) else "python"
+    return f"{python} benchmarks/standard/{script} " + " ".join(shlex.quote(a) for a in argv)
 
 
 def write_json(path: str, payload: dict) -> None:

@@ -19,7 +19,8 @@ temperature, whose loss is ``-alpha (log pi + H)`` (this library's and sbx's: ``
 minibatches are drawn without replacement; it clips the log-std to (-10, 2) where this library
 squashes it into (-5, 2); flax's default kernel initialisation; and gymnax's Pendulum ends every
 episode after 200 steps with ``done``, so rejax does not bootstrap at the time limit (the preset
-does).
+does). ``--tuned`` runs rejax's own tuned Pendulum settings instead (``TUNED``: Adam 1e-2, one update
+per step, B = 256, 64-64 swish, ``polyak`` = 0.98, observation normalisation) as ``rejax-sac-tuned``.
 
 Evaluation: rejax's training scan hands back the policy's parameters every ``eval_every`` steps
 (its ``eval_callback``); after training, each snapshot plays 10 episodes of the Gymnasium env with
@@ -45,29 +46,43 @@ from _peer import (DEFAULT_GROUP, DEFAULT_OUT, EVAL_SEED_BASE, SAC_SETTINGS, com
 
 ALGO = "rejax-sac"
 GYMNAX_IDS = {"pendulum-v1": "Pendulum-v1"}
+# rejax's own tuned SAC settings for gymnax Pendulum-v1 (its repository's configs/gymnax/pendulum.yaml;
+# hidden layers at rejax's default 64-64), run with --tuned as the algorithm "rejax-sac-tuned".
+TUNED = {"pendulum-v1": dict(agent_kwargs=dict(activation="swish"), buffer_size=10_000, fill_buffer=256,
+                             batch_size=256, learning_rate=0.01, num_epochs=1, gamma=0.99, polyak=0.98,
+                             target_entropy_ratio=None, normalize_observations=True)}
 
 
-def make_algo(task: str, s: dict):
-    """rejax's SAC at the settings ``s``, returning the policy's parameters at every evaluation."""
+def make_algo(task: str, s: dict, tuned: bool = False):
+    """rejax's SAC at the settings ``s`` (or, ``tuned``, at rejax's own tuned settings over the same
+    budget and evaluation interval), returning the policy's parameters and observation statistics
+    at every evaluation."""
     from rejax import SAC
 
-    algo = SAC.create(env=GYMNAX_IDS[task], num_envs=1, total_timesteps=s["total_steps"],
-                      eval_freq=s["eval_every"], skip_initial_evaluation=True, learning_rate=s["learning_rate"],
-                      gamma=s["gamma"], buffer_size=s["buffer_size"], fill_buffer=s["learning_starts"],
-                      batch_size=s["batch_size"], num_epochs=s["gradient_steps"],
-                      polyak=(1.0 - s["tau"]) ** s["gradient_steps"], target_update_freq=1,
-                      hidden_layer_sizes=tuple(s["net_arch"]), agent_kwargs=dict(activation="relu"))
-    return algo.replace(eval_callback=lambda algo, ts, rng: ts.actor_ts.params)
+    common = dict(env=GYMNAX_IDS[task], num_envs=1, total_timesteps=s["total_steps"], eval_freq=s["eval_every"],
+                  skip_initial_evaluation=True)
+    if tuned:
+        algo = SAC.create(**common, **TUNED[task])
+    else:
+        algo = SAC.create(**common, learning_rate=s["learning_rate"], gamma=s["gamma"], buffer_size=s["buffer_size"],
+                          fill_buffer=s["learning_starts"], batch_size=s["batch_size"],
+                          num_epochs=s["gradient_steps"], polyak=(1.0 - s["tau"]) ** s["gradient_steps"],
+                          target_update_freq=1, hidden_layer_sizes=tuple(s["net_arch"]),
+                          agent_kwargs=dict(activation="relu"))
+    return algo.replace(eval_callback=lambda algo, ts, rng: (ts.actor_ts.params, ts.obs_rms_state))
 
 
 def deterministic_act(algo):
-    """``(params, obs [S]) -> action [A]``: the squashed mean ``loc + scale tanh(mean(s))``."""
+    """``(params, obs_stats, obs [S]) -> action [A]``: the squashed mean ``loc + scale tanh(mean(s))``
+    (of the normalised observation where the algorithm normalises them)."""
     import jax
     import jax.numpy as jnp
 
     actor = algo.actor
 
-    def act(params, obs):
+    def act(params, obs_stats, obs):
+        if algo.normalize_observations:
+            obs = algo.normalize_obs(obs_stats, obs)
         mean = actor.apply(params, obs[None], method="_action_dist").loc[0]
         return actor.action_loc + actor.action_scale * jnp.tanh(mean)
 
@@ -82,13 +97,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--group", type=int, default=DEFAULT_GROUP,
                    help="seeds per group, as run.py's --group (a seed's index in its group picks its evaluation seeds)")
     p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
+    p.add_argument("--tuned", action="store_true", help="rejax's own tuned settings (TUNED) instead of the preset's")
     p.add_argument("--out-root", default=DEFAULT_OUT)
     args = p.parse_args(argv)
     import jax
 
     s = settings(args.task, args.steps)
     command = command_line("peer_rejax.py", argv if argv is not None else sys.argv[1:])
-    algo = make_algo(args.task, s)
+    algo = make_algo(args.task, s, args.tuned)
+    name = ALGO + "-tuned" if args.tuned else ALGO
     act = deterministic_act(algo)
     steps = list(range(s["eval_every"], s["total_steps"] + 1, s["eval_every"]))
     for seeds in groups(args.seed, args.seeds, args.group):
@@ -103,19 +120,20 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(len(seeds)):
             row = []
             for k, t in enumerate(steps):
-                params = jax.tree.map(lambda x: x[i, k], snapshots)  # noqa: B023 (used at once)
-                row.append(evaluate(lambda obs: np.asarray(act(params, obs)), s["env_id"], s["eval_episodes"],
-                                    EVAL_SEED_BASE + t + i))
+                params, obs_stats = jax.tree.map(lambda x: x[i, k], snapshots)  # noqa: B023 (used at once)
+                row.append(evaluate(lambda obs: np.asarray(act(params, obs_stats, obs)), s["env_id"],
+                                    s["eval_episodes"], EVAL_SEED_BASE + t + i))
             returns.append(row)
-        updates = updates_per_seed(s)
+        updates = updates_per_seed(s) if not args.tuned else (s["total_steps"] - TUNED[args.task]["fill_buffer"])
         payload = {
-            "task": args.task, "algo": ALGO, "seeds": seeds, "step": steps, "returns": returns,
+            "task": args.task, "algo": name, "seeds": seeds, "step": steps, "returns": returns,
             "wall_seconds": time.perf_counter() - t_start, "run_seconds": run_seconds,
             "compile_seconds": compile_seconds, "updates": updates,
             "updates_per_second": updates / run_seconds,  # of each seed, the group's seeds vmapped together
-            "config": {**s, "rejax": importlib.metadata.version("rejax")}, "command": command,
+            "config": {**(TUNED[args.task] if args.tuned else s), "rejax": importlib.metadata.version("rejax")},
+            "command": command,
         }
-        run_dir = group_dir(args.out_root, args.task, ALGO, seeds)
+        run_dir = group_dir(args.out_root, args.task, name, seeds)
         write_group(run_dir, payload)
         finals = ", ".join(f"{r[-1]:.0f}" for r in returns)
         print(f"{run_dir}: compile {compile_seconds:.0f} s, run {run_seconds:.0f} s, final returns {finals}",

@@ -156,7 +156,7 @@ def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, ou
                   "", "| over | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 1)]
         for other, per_k in stats["probability_of_improvement"].items():
             lines.append(f"| {other} | " + " | ".join(f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in per_k) + " |")
-    lines += ["", "| algorithm | wall time (all its seeds) | updates/s of each seed (the group runs at once) | training seeds |",
+    lines += ["", "| algorithm | wall time (all its seeds) | updates/s of each seed | training seeds |",
               "|---|---|---|---|"]
     for algo, a in runs.items():
         ups = ", ".join(f"{u:.0f}" for u in a["updates_per_second"] if u)
