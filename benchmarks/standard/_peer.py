@@ -4,6 +4,7 @@ reads. Imports only numpy and gymnasium, so it runs in the peers' own venvs."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import shlex
@@ -47,6 +48,19 @@ def evaluate(act, env_id: str, episodes: int, seed: int) -> float:
         return float(np.mean(returns))
     finally:
         env.close()
+
+
+def make_parser(doc: str, tasks) -> argparse.ArgumentParser:
+    """The peers' shared options: the task, ``--seeds``, ``--seed``, ``--group``, ``--steps``, ``--out-root``."""
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    p.add_argument("task", choices=sorted(tasks))
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0, help="first training seed")
+    p.add_argument("--group", type=int, default=DEFAULT_GROUP,
+                   help="seeds per group, as run.py's --group (a seed's index in its group picks its evaluation seeds)")
+    p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
+    p.add_argument("--out-root", default=DEFAULT_OUT)
+    return p
 
 
 def group_dir(out_root: str, task: str, algo: str, seeds: list[int]) -> str:

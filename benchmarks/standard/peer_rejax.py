@@ -32,7 +32,6 @@ evaluations.
 
 from __future__ import annotations
 
-import argparse
 import importlib.metadata
 import os
 import sys
@@ -41,7 +40,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _peer import (DEFAULT_GROUP, DEFAULT_OUT, EVAL_SEED_BASE, SAC_SETTINGS, command_line, evaluate,  # noqa: E402
+from _peer import (EVAL_SEED_BASE, command_line, evaluate, make_parser,  # noqa: E402
                    group_dir, groups, settings, updates_per_seed, write_group)
 
 ALGO = "rejax-sac"
@@ -90,15 +89,8 @@ def deterministic_act(algo):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("task", choices=sorted(GYMNAX_IDS))
-    p.add_argument("--seeds", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0, help="first training seed (the vmapped seeds' PRNG keys)")
-    p.add_argument("--group", type=int, default=DEFAULT_GROUP,
-                   help="seeds per group, as run.py's --group (a seed's index in its group picks its evaluation seeds)")
-    p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
+    p = make_parser(__doc__, GYMNAX_IDS)
     p.add_argument("--tuned", action="store_true", help="rejax's own tuned settings (TUNED) instead of the preset's")
-    p.add_argument("--out-root", default=DEFAULT_OUT)
     args = p.parse_args(argv)
     import jax
 

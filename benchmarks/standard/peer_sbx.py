@@ -29,7 +29,6 @@ imports only gymnasium, numpy, sbx and ``_peer.py``: it runs without this librar
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -38,7 +37,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _peer import (DEFAULT_GROUP, DEFAULT_OUT, EVAL_SEED_BASE, SAC_SETTINGS, command_line, evaluate,  # noqa: E402
+from _peer import (EVAL_SEED_BASE, SAC_SETTINGS, command_line, evaluate, make_parser,  # noqa: E402
                    group_dir, groups, same_settings, settings, updates_per_seed, write_group, write_json)
 
 ALGO = "sbx-sac"
@@ -69,15 +68,7 @@ def train_seed(task: str, seed: int, index: int, s: dict) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("task", choices=sorted(SAC_SETTINGS))
-    p.add_argument("--seeds", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0, help="first training seed")
-    p.add_argument("--group", type=int, default=DEFAULT_GROUP,
-                   help="seeds per group, as run.py's --group (a seed's index in its group picks its evaluation seeds)")
-    p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
-    p.add_argument("--out-root", default=DEFAULT_OUT)
-    args = p.parse_args(argv)
+    args = make_parser(__doc__, SAC_SETTINGS).parse_args(argv)
     s = settings(args.task, args.steps)
     import sbx
 
