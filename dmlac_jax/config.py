@@ -160,9 +160,10 @@ class Config:
     actor_lambda: float | None = None  # None: the H-step objective; a number: lam-weighted over 1..H
     value_kind: str = "q"  # "q" or "v" (the thesis)
     critic_target: str = "min"  # of a random pair of target critics: "min" or "mean"
-    # Optimism in imagination: every imagined reward gains beta times the model members' spread
-    # (the mean over state dimensions of the std over members of their normalised predicted changes),
-    # so the policy seeks out what the data does not yet pin down (sparse rewards). 0: off.
+    # Optimism: every imagined reward, and every real reward in the Q targets, gains beta times the
+    # model members' spread (the mean over state dimensions of the std over members of their
+    # normalised predicted changes), so the policy seeks out what the data does not yet pin down
+    # (sparse rewards). 0: off.
     disagreement_bonus: float = 0.0
 
     # Stabilisers. layer_norm: LayerNorm before every hidden activation of the critics (SAC, mbac)

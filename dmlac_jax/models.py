@@ -166,6 +166,13 @@ class ModelEnsemble:
         s_n, a_n = self.inputs(normalizer, obs, action)
         return jax.vmap(self.net.apply)(params, s_n, a_n)
 
+    def apply_every_member(self, params: Any, normalizer: Normalizer, obs: jax.Array,
+                           action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Every member on the same batch ``obs [N, S]``, ``action [N, A]``: :meth:`apply_members`'
+        ``(mean [K, N, S+1], log_var [K, N, S+1], logit [K, N])``."""
+        tiled = lambda x: jnp.broadcast_to(x, (self.size,) + x.shape)  # noqa: E731
+        return self.apply_members(params, normalizer, tiled(obs), tiled(action))
+
     def step(self, params: Any, normalizer: Normalizer, obs: jax.Array, action: jax.Array,
              key: chex.PRNGKey) -> tuple[jax.Array, jax.Array, jax.Array]:
         """One imagined step for a batch ``obs [B, S]``, ``action [B, A]``:
@@ -175,9 +182,8 @@ class ModelEnsemble:
         known rule, or 1 (``termination="none"``)."""
         chex.assert_rank([obs, action], 2)
         k_member, k_noise = jax.random.split(key)
-        if self.member == "mean" or self.disagreement_bonus:  # every member on every sample
-            tiled = lambda x: jnp.broadcast_to(x, (self.size,) + x.shape)  # noqa: E731
-            means, log_vars, logits = self.apply_members(params, normalizer, tiled(obs), tiled(action))
+        if self.member == "mean" or self.disagreement_bonus:
+            means, log_vars, logits = self.apply_every_member(params, normalizer, obs, action)
         if self.member == "mean":  # the members' mixture: its mean, variance and continuation
             mean = jnp.mean(means, axis=0)
             var = jnp.mean(jnp.exp(log_vars), axis=0) + jnp.var(means, axis=0)
@@ -211,8 +217,7 @@ class ModelEnsemble:
         """``[B]``: ``disagreement_bonus`` times the members' :meth:`disagreement` at ``obs [B, S]``,
         ``action [B, A]`` (every member on every sample): the optimism a real transition's reward
         gains in the critics' targets, as :meth:`step` adds it to imagined rewards."""
-        tiled = lambda x: jnp.broadcast_to(x, (self.size,) + x.shape)  # noqa: E731
-        means, _, _ = self.apply_members(params, normalizer, tiled(obs), tiled(action))
+        means, _, _ = self.apply_every_member(params, normalizer, obs, action)
         return self.disagreement_bonus * self.disagreement(means)
 
     def _random_members(self, params, normalizer, obs, action, key):

@@ -41,7 +41,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _peer import (EVAL_SEED_BASE, command_line, evaluate, make_parser,  # noqa: E402
-                   group_dir, groups, settings, updates_per_seed, write_group)
+                   group_dir, groups, settings, write_group)
 
 ALGO = "rejax-sac"
 GYMNAX_IDS = {"pendulum-v1": "Pendulum-v1"}
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                 row.append(evaluate(lambda obs: np.asarray(act(params, obs_stats, obs)), s["env_id"],
                                     s["eval_episodes"], EVAL_SEED_BASE + t + i))
             returns.append(row)
-        updates = updates_per_seed(s) if not args.tuned else (s["total_steps"] - TUNED[args.task]["fill_buffer"])
+        updates = (s["total_steps"] - algo.fill_buffer) * algo.num_epochs  # of each seed
         payload = {
             "task": args.task, "algo": name, "seeds": seeds, "step": steps, "returns": returns,
             "wall_seconds": time.perf_counter() - t_start, "run_seconds": run_seconds,
