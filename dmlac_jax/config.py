@@ -214,7 +214,11 @@ class Config:
         ``overrides`` applied."""
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
-        fields = {**PRESETS[name], **overrides}
+        base = dict(PRESETS[name])
+        if overrides.get("algo", base.get("algo", "dmlac")) != "mbac":  # the preset's mbac-only settings
+            for field in MBAC_ONLY_REFUSED:                             # do not apply to sac/ddpg
+                base.pop(field, None)
+        fields = {**base, **overrides}
         _check_field_names(fields)
         return cls(**fields)
 
@@ -450,9 +454,8 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
     _require(is_num(c.disagreement_bonus) and c.disagreement_bonus >= 0, "disagreement_bonus",
              c.disagreement_bonus, "must be a number >= 0")
     if c.algo != "mbac":
-        _require(c.reset_every is None, "reset_every", c.reset_every, "applies to algo='mbac' only")
-        _require(c.disagreement_bonus == 0, "disagreement_bonus", c.disagreement_bonus,
-                 "applies to algo='mbac' only")
+        for name, off in MBAC_ONLY_REFUSED.items():
+            _require(getattr(c, name) == off, name, getattr(c, name), "applies to algo='mbac' only")
         return
     _require(c.disagreement_bonus == 0 or c.ensemble_size >= 2, "disagreement_bonus", c.disagreement_bonus,
              f"needs an ensemble to disagree (ensemble_size >= 2, got {c.ensemble_size})")
@@ -473,6 +476,10 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
 _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, new_priority="error",
                replay_capacity=100_000,
                learning_starts=256, updates_per_step=10, tau=0.01, time_limit="none")
+
+# mbac-only fields that other algos refuse unless off (their value when off); ``Config.preset``
+# drops a preset's own setting of them under another algo.
+MBAC_ONLY_REFUSED: dict[str, Any] = {"reset_every": None, "disagreement_bonus": 0.0}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,
@@ -514,8 +521,10 @@ _STANDARD = dict(algo="mbac", time_limit="standard", replay="uniform", replay_ca
 PRESETS.update({
     "pendulum-v1": dict(_STANDARD, env="pendulum", total_steps=10_000, replay_capacity=10_000, updates_per_step=5,
                         batch_size=128, model_hidden=(128, 128)),
+    # The sparse goal: OU warm-up until an episode has reached it (warmup_terminations=1), and the
+    # models' disagreement as an optimism bonus for mbac (dropped under algo="sac"/"ddpg").
     "mountaincar-v0": dict(_STANDARD, env="mountaincar", total_steps=20_000, replay_capacity=20_000,
-                           warmup="ou", warmup_episodes=1),
+                           warmup="ou", warmup_episodes=1, warmup_terminations=1, disagreement_bonus=1.0),
     "reacher-v5": dict(_STANDARD, env="Reacher-v5", total_steps=20_000, replay_capacity=20_000),
     "halfcheetah-v5": dict(_STANDARD, env="HalfCheetah-v5", total_steps=50_000, replay_capacity=50_000,
                            policy_hidden=(256, 256), embed_dim=256, sa_hidden=(256,), value_hidden=(256, 256),

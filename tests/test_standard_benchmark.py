@@ -39,6 +39,20 @@ def test_standard_presets_are_mbac_and_take_sac_and_ddpg_as_they_are(name):
     assert Config.preset(name, num_seeds=5, seed=7, total_steps=5000).num_seeds == 5
 
 
+def test_a_presets_mbac_only_settings_are_dropped_under_sac_and_ddpg_but_an_explicit_one_is_refused():
+    """MountainCar's preset sets the disagreement bonus for mbac; sac and ddpg take the rest of the
+    preset (the warm-up until the goal) without it, and asking them for the bonus is an error."""
+    mbac = Config.preset("mountaincar-v0")
+    assert mbac.disagreement_bonus == 1.0 and mbac.warmup_terminations == 1
+    for algo in ("sac", "ddpg"):
+        other = Config.preset("mountaincar-v0", algo=algo)
+        assert other.disagreement_bonus == 0.0 and other.warmup_terminations == 1
+        assert other.replace(algo="mbac", disagreement_bonus=1.0) == mbac
+        with pytest.raises(ValueError, match="disagreement_bonus.*algo='mbac' only"):
+            Config.preset("mountaincar-v0", algo=algo, disagreement_bonus=0.5)
+    assert Config.preset("mountaincar-v0", disagreement_bonus=0.0).disagreement_bonus == 0.0
+
+
 def _fake_group(root, algo, seeds, returns):
     d = os.path.join(root, "pendulum-v1", algo, f"seeds-{seeds[0]}-{seeds[-1]}")
     os.makedirs(d)
@@ -75,7 +89,26 @@ def test_report_statistics_match_an_independent_computation(tmp_path):
     assert report.main(["--out-root", str(tmp_path), "--doc", str(doc), "--reps", "100"]) == 0
     text = doc.read_text()
     assert text.startswith("intro") and "old tables" not in text and "| mbac | 6 |" in text
+    assert "Target: IQM ≥ -155 at every evaluation from 2,000 on" in text and "| sac | no |" in text
     assert (tmp_path / "pendulum-v1.png").exists() and (tmp_path / "pendulum-v1-profile.png").exists()
+
+
+def test_the_report_checks_each_tasks_target_on_the_stored_curves():
+    step = [1000, 2000, 3000]
+    _, pendulum = report.TARGETS["pendulum-v1"]
+    good = np.array([[-900.0, -150, -140], [-800, -140, -200], [-700, -150, -150], [-600, -145, -150]])
+    met, text = pendulum(step, good, [-750.0, -147.5, -150])
+    assert met and "2 of 2" in text and "-200" in text
+    assert not pendulum(step, good, [-750.0, -156, -150])[0]          # one IQM below -155
+    assert not pendulum(step, good - [0, 0, 60], [-750.0, -147.5, -150])[0]  # a seed at -260 from 3,000
+    _, mountaincar = report.TARGETS["mountaincar-v0"]
+    curves = np.array([[0.0, 93, 80], [91, 92, 94], [0, 0, 90]])  # each seed ≥ 90 once; two at the end
+    met, text = mountaincar(step, curves, None)
+    assert met and text == "3 of 3 seeds ≥ 90 at some evaluation by 3,000; 2 of 3 ≥ 90 at 3,000"
+    assert not mountaincar(step, curves - [0, 0, 1], None)[0]
+    _, reacher = report.TARGETS["reacher-v5"]
+    assert reacher(step, None, [-9.0, -4.4, -4.6]) == (True, "best IQM -4.4 (at 2,000); final -4.6")
+    assert not reacher(step, None, [-9.0, -4.6, -4.7])[0]
 
 
 @pytest.mark.slow

@@ -66,6 +66,53 @@ def common_seeds(runs: dict[str, dict]) -> dict[str, dict]:
     return out
 
 
+def _pendulum_target(step, returns, iqm):
+    step, after2k, after3k = np.asarray(step), np.asarray(step) >= 2000, np.asarray(step) >= 3000
+    ok_iqm = np.asarray(iqm)[after2k] >= -155
+    worst = returns[:, after3k].min() if after3k.any() else np.nan
+    met = bool(after2k.any() and ok_iqm.all() and worst >= -250)
+    return met, (f"IQM ≥ -155 at {int(ok_iqm.sum())} of {int(after2k.sum())} evaluations from 2,000 on; "
+                 f"worst seed from 3,000 on {worst:.0f}")
+
+
+def _mountaincar_target(step, returns, iqm):
+    reached = (returns >= 90).any(axis=1)
+    final = int((returns[:, -1] >= 90).sum())
+    n = len(returns)
+    return bool(reached.all()), (f"{int(reached.sum())} of {n} seeds ≥ 90 at some evaluation by "
+                                 f"{step[-1]:,}; {final} of {n} ≥ 90 at {step[-1]:,}")
+
+
+def _iqm_reaches(threshold):
+    def check(step, returns, iqm):
+        best = int(np.argmax(iqm))
+        return bool(iqm[best] >= threshold), f"best IQM {iqm[best]:,.1f} (at {step[best]:,}); final {iqm[-1]:,.1f}"
+    return check
+
+
+# The targets of the standard protocol (docs/STANDARD.md): the text, and a check of the stored curves
+# (``step [k]``, ``returns [seeds, k]``, ``iqm [k]``) giving ``(met, what was measured)``.
+TARGETS = {
+    "pendulum-v1": ("IQM ≥ -155 at every evaluation from 2,000 on; no seed below -250 from 3,000 on",
+                    _pendulum_target),
+    "mountaincar-v0": ("every seed ≥ 90 by 20,000", _mountaincar_target),
+    "reacher-v5": ("IQM ≥ -4.5 by 20,000", _iqm_reaches(-4.5)),
+    "halfcheetah-v5": ("IQM ≥ 7,000 by 50,000", _iqm_reaches(7000.0)),
+}
+
+
+def target_lines(task: str, runs: dict[str, dict], stats: dict) -> list[str]:
+    """The task's target checked for every algorithm (none for a task without one)."""
+    if task not in TARGETS:
+        return []
+    text, check = TARGETS[task]
+    lines = [f"Target: {text}.", "", "| algorithm | met | measured |", "|---|---|---|"]
+    for algo, a in runs.items():
+        met, measured = check(a["step"], a["returns"], stats["iqm"][algo])
+        lines.append(f"| {algo} | {'yes' if met else 'no'} | {measured} |")
+    return lines
+
+
 def statistics(runs: dict[str, dict], reps: int, seed: int = 0) -> dict:
     """rliable's IQM (+ CI) per checkpoint, probability of improvement of the new agent, and the
     final performance profiles."""
@@ -151,6 +198,8 @@ def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, ou
         cells = [f"{m:.0f} [{lo:.0f}, {hi:.0f}]<br>min {w:.0f}" for m, (lo, hi), w in
                  zip(stats["iqm"][algo], stats["iqm_ci"][algo], stats["min"][algo])]
         lines.append(f"| {algo} | {len(a['seeds'])} | " + " | ".join(cells) + " |")
+    targets = target_lines(task, runs, stats)
+    lines += ["", *targets] if targets else []
     if "probability_of_improvement" in stats:
         lines += ["", f"Probability of improvement of {NEW_AGENT} over each algorithm, per evaluation [95% CI]:",
                   "", "| over | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 1)]
