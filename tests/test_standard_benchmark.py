@@ -111,6 +111,29 @@ def test_the_report_checks_each_tasks_target_on_the_stored_curves():
     assert not reacher(step, None, [-9.0, -4.6, -4.7])[0]
 
 
+def test_a_resumed_groups_wall_time_adds_its_attempts_and_its_rate_counts_its_own_updates(tmp_path):
+    from types import SimpleNamespace
+
+    from dmlac_jax import checkpoint
+
+    ckpt = str(tmp_path / "checkpoint")
+    first = standard_run._attempts(ckpt, now=1000.0)
+    assert first == [{"start": 1000.0, "end": None}]
+    os.makedirs(ckpt, exist_ok=True)
+    with open(checkpoint.path(ckpt), "wb") as f:
+        f.write(b"x")
+    os.utime(checkpoint.path(ckpt), (1600.0, 1600.0))  # the stopped attempt's last checkpoint
+    second = standard_run._attempts(ckpt, now=5000.0)
+    assert second == [{"start": 1000.0, "end": 1600.0}, {"start": 5000.0, "end": None}]
+    # A run of 1,000 steps updating (U = 2) from step 256 on, resumed for its last 300 steps: all of
+    # them ran updates, 600 in this call; run whole, its 744 update steps are this call's.
+    config = SimpleNamespace(total_steps=1000, updates_per_step=2)
+    assert standard_run.updates_this_call(SimpleNamespace(config=config, steps_run=300, update_steps=744)) == 600
+    assert standard_run.updates_this_call(SimpleNamespace(config=config, steps_run=1000, update_steps=744)) == 1488
+    # Resumed before learning started: only the steps from 256 on update.
+    assert standard_run.updates_this_call(SimpleNamespace(config=config, steps_run=900, update_steps=744)) == 1488
+
+
 @pytest.mark.slow
 def test_tiny_run_writes_evaluations_and_resumes_as_finished(tmp_path, capsys):
     args = ["pendulum-v1", "--algos", "sac", "--seeds", "2", "--group", "2", "--steps", "40", "--eval-every", "20",

@@ -62,14 +62,48 @@ def build_config(task: str, algo: str, first: int, count: int, args):
     return Config.preset(task, **overrides)
 
 
+def _attempts(checkpoint_dir: str, now: float) -> list[dict]:
+    """The earlier attempts at a group (``{"start", "end"}`` wall-clock seconds) from the ledger in
+    its checkpoint directory, an unfinished one closed at its last checkpoint (what came after that
+    is redone and counted by the next attempt), and a new one started ``now``."""
+    from dmlac_jax import checkpoint
+
+    ledger = os.path.join(checkpoint_dir, "attempts.json")
+    attempts = []
+    if os.path.exists(ledger):
+        with open(ledger) as f:
+            attempts = json.load(f)
+    if attempts and attempts[-1].get("end") is None:
+        saved = os.path.getmtime(checkpoint.path(checkpoint_dir)) if checkpoint.exists(checkpoint_dir) else 0.0
+        attempts[-1]["end"] = max(attempts[-1]["start"], saved)
+    attempts.append({"start": now, "end": None})
+    os.makedirs(checkpoint_dir, exist_ok=True)
+    with open(ledger, "w") as f:
+        json.dump(attempts, f)
+    return attempts
+
+
+def updates_this_call(result) -> int:
+    """Gradient updates per seed run by this ``train`` call (a resumed one ran the run's last
+    ``steps_run`` steps; the updates run at the last ``update_steps`` steps of the whole run)."""
+    total = result.config.total_steps
+    earlier_update_steps = max(0, (total - result.steps_run) - (total - result.update_steps))
+    return (result.update_steps - earlier_update_steps) * result.config.updates_per_step
+
+
 def run_group(run_dir: str, task: str, config, command: str) -> dict:
-    """Train one group of seeds (resuming its checkpoint) and write ``evals.json``."""
+    """Train one group of seeds (resuming its checkpoint) and write ``evals.json``. Its wall time
+    adds up every attempt's (a run stopped and resumed keeps a ledger in its checkpoint directory);
+    its updates/s is of the last attempt's updates."""
     from dmlac_jax import train
 
     os.makedirs(run_dir, exist_ok=True)
-    t0 = time.perf_counter()
-    result = train(config, checkpoint_dir=os.path.join(run_dir, "checkpoint"))
-    wall = time.perf_counter() - t0
+    checkpoint_dir = os.path.join(run_dir, "checkpoint")
+    attempts = _attempts(checkpoint_dir, time.time())
+    result = train(config, checkpoint_dir=checkpoint_dir)
+    attempts[-1]["end"] = time.time()
+    wall = sum(a["end"] - a["start"] for a in attempts)
+    own_updates = updates_this_call(result)
     payload = {
         "task": task,
         "algo": config.algo,
@@ -80,7 +114,8 @@ def run_group(run_dir: str, task: str, config, command: str) -> dict:
         "run_seconds": result.run_seconds,
         "compile_seconds": result.compile_seconds,
         "updates": result.updates,
-        "updates_per_second": result.updates / result.run_seconds if result.run_seconds else None,
+        "updates_per_second": own_updates / result.run_seconds if result.run_seconds else None,
+        "attempts": len(attempts),
         "config": config.to_dict(),
         "command": command,
     }
