@@ -68,6 +68,7 @@ def test_report_statistics_match_an_independent_computation(tmp_path):
     _fake_group(tmp_path, "mbac", list(range(0, 4)), new[:4].tolist())
     _fake_group(tmp_path, "mbac", list(range(4, 8)), new[4:].tolist())
     _fake_group(tmp_path, "sac", list(range(0, 8)), base.tolist())
+    _fake_group(tmp_path, "sac", list(range(20, 24)), base[:4].tolist())  # seeds no other algo ran
     _fake_group(tmp_path, "ddpg", list(range(2, 10)), rng.normal(-500, 50, size=(8, 2)).tolist())
     runs = report.common_seeds(report.load_task(str(tmp_path / "pendulum-v1")))
     assert runs["mbac"]["seeds"] == list(range(2, 8)) == runs["ddpg"]["seeds"]  # seeds all ran
@@ -90,6 +91,8 @@ def test_report_statistics_match_an_independent_computation(tmp_path):
     text = doc.read_text()
     assert text.startswith("intro") and "old tables" not in text and "| mbac | 6 |" in text
     assert "Target: IQM ≥ -155 at every evaluation from 2,000 on" in text and "| sac | no |" in text
+    # Wall time of the groups that ran the compared seeds (60 s each): mbac's two, sac's first only.
+    assert "| mbac | 2.0 min | 10, 10 | 2-7 |" in text and "| sac | 1.0 min | 10 | 2-7 |" in text
     assert (tmp_path / "pendulum-v1.png").exists() and (tmp_path / "pendulum-v1-profile.png").exists()
 
 

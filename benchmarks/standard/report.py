@@ -32,21 +32,20 @@ NEW_AGENT = "mbac"
 
 
 def load_task(task_dir: str) -> dict[str, dict]:
-    """``{algo: {"seeds": [n], "step": [k], "returns": [n, k], "wall_seconds", "updates_per_second",
-    "commands"}}`` from every group's ``evals.json`` under ``task_dir``."""
+    """``{algo: {"seeds": [n], "step": [k], "returns": [n, k], "groups": [{"seeds", "wall_seconds",
+    "updates_per_second"}], "commands"}}`` from every group's ``evals.json`` under ``task_dir``."""
     out: dict[str, dict] = {}
     for path in sorted(glob.glob(os.path.join(task_dir, "*", "seeds-*", "evals.json"))):
         with open(path) as f:
             g = json.load(f)
-        a = out.setdefault(g["algo"], {"seeds": [], "step": None, "returns": [], "wall_seconds": 0.0,
-                                       "updates_per_second": [], "commands": []})
+        a = out.setdefault(g["algo"], {"seeds": [], "step": None, "returns": [], "groups": [], "commands": []})
         if a["step"] is not None and a["step"] != g["step"]:
             raise SystemExit(f"{path}: evaluation steps differ from the other groups of {g['algo']}")
         a["step"] = g["step"]
         a["seeds"] += g["seeds"]
         a["returns"] += g["returns"]
-        a["wall_seconds"] += g["wall_seconds"]
-        a["updates_per_second"].append(g["updates_per_second"])
+        a["groups"].append({"seeds": g["seeds"], "wall_seconds": g["wall_seconds"],
+                            "updates_per_second": g["updates_per_second"]})
         if g["command"] not in a["commands"]:
             a["commands"].append(g["command"])
     for a in out.values():
@@ -62,7 +61,8 @@ def common_seeds(runs: dict[str, dict]) -> dict[str, dict]:
     out = {}
     for algo, a in runs.items():
         keep = [i for i, s in enumerate(a["seeds"]) if s in shared]
-        out[algo] = {**a, "seeds": [a["seeds"][i] for i in keep], "returns": a["returns"][keep]}
+        groups = [g for g in a["groups"] if shared.intersection(g["seeds"])]  # the groups that ran them
+        out[algo] = {**a, "seeds": [a["seeds"][i] for i in keep], "returns": a["returns"][keep], "groups": groups}
     return out
 
 
@@ -205,11 +205,12 @@ def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, ou
                   "", "| over | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 1)]
         for other, per_k in stats["probability_of_improvement"].items():
             lines.append(f"| {other} | " + " | ".join(f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in per_k) + " |")
-    lines += ["", "| algorithm | wall time (all its seeds) | updates/s of each seed | training seeds |",
+    lines += ["", "| algorithm | wall time (the groups of these seeds) | updates/s of each seed | training seeds |",
               "|---|---|---|---|"]
     for algo, a in runs.items():
-        ups = ", ".join(f"{u:.0f}" for u in a["updates_per_second"] if u)
-        lines.append(f"| {algo} | {a['wall_seconds'] / 60:.1f} min | {ups} | {a['seeds'][0]}-{a['seeds'][-1]} |")
+        ups = ", ".join(f"{g['updates_per_second']:.0f}" for g in a["groups"] if g["updates_per_second"])
+        wall = sum(g["wall_seconds"] for g in a["groups"])
+        lines.append(f"| {algo} | {wall / 60:.1f} min | {ups} | {a['seeds'][0]}-{a['seeds'][-1]} |")
     commands = dict.fromkeys(c for a in runs.values() for c in a["commands"])  # once each, in order
     lines += ["", "Produced by:", "", "```", *commands, "python benchmarks/standard/report.py", "```", ""]
     return "\n".join(lines)
