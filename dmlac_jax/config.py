@@ -215,8 +215,8 @@ class Config:
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
         base = dict(PRESETS[name])
-        if overrides.get("algo", base.get("algo", "dmlac")) != "mbac":  # the preset's mbac-only settings
-            for field in MBAC_ONLY_REFUSED:                             # do not apply to sac/ddpg
+        if overrides.get("algo", base.get("algo", cls.algo)) != "mbac":  # the preset's mbac-only
+            for field in MBAC_ONLY_REFUSED:                              # settings do not apply
                 base.pop(field, None)
         fields = {**base, **overrides}
         _check_field_names(fields)
@@ -454,8 +454,8 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
     _require(is_num(c.disagreement_bonus) and c.disagreement_bonus >= 0, "disagreement_bonus",
              c.disagreement_bonus, "must be a number >= 0")
     if c.algo != "mbac":
-        for name, off in MBAC_ONLY_REFUSED.items():
-            _require(getattr(c, name) == off, name, getattr(c, name), "applies to algo='mbac' only")
+        for name in MBAC_ONLY_REFUSED:
+            _require(getattr(c, name) == getattr(Config, name), name, getattr(c, name), "applies to algo='mbac' only")
         return
     _require(c.disagreement_bonus == 0 or c.ensemble_size >= 2, "disagreement_bonus", c.disagreement_bonus,
              f"needs an ensemble to disagree (ensemble_size >= 2, got {c.ensemble_size})")
@@ -477,9 +477,9 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
                replay_capacity=100_000,
                learning_starts=256, updates_per_step=10, tau=0.01, time_limit="none")
 
-# mbac-only fields that other algos refuse unless off (their value when off); ``Config.preset``
-# drops a preset's own setting of them under another algo.
-MBAC_ONLY_REFUSED: dict[str, Any] = {"reset_every": None, "disagreement_bonus": 0.0}
+# mbac-only fields that other algos refuse unless at their default (off); ``Config.preset`` drops
+# a preset's own setting of them under another algo.
+MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,
