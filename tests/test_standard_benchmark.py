@@ -107,7 +107,8 @@ def test_the_report_checks_each_tasks_target_on_the_stored_curves():
     _, mountaincar = report.TARGETS["mountaincar-v0"]
     curves = np.array([[0.0, 93, 80], [91, 92, 94], [0, 0, 90]])  # each seed ≥ 90 once; two at the end
     met, text = mountaincar(step, curves, None)
-    assert met and text == "3 of 3 seeds ≥ 90 at some evaluation by 3,000; 2 of 3 ≥ 90 at 3,000"
+    assert met and text == ("3 of 3 seeds ≥ 90 at some evaluation by 3,000; 2 of 3 ≥ 90 at 3,000; "
+                            "first ≥ 90 at 1,000-3,000 (median 2,000); 1 evaluations below 90 after a seed's first")
     assert not mountaincar(step, curves - [0, 0, 1], None)[0]
     _, reacher = report.TARGETS["reacher-v5"]
     assert reacher(step, None, [-9.0, -4.4, -4.6]) == (True, "best IQM -4.4 (at 2,000); final -4.6")

@@ -67,7 +67,7 @@ def common_seeds(runs: dict[str, dict]) -> dict[str, dict]:
 
 
 def _pendulum_target(step, returns, iqm):
-    step, after2k, after3k = np.asarray(step), np.asarray(step) >= 2000, np.asarray(step) >= 3000
+    after2k, after3k = np.asarray(step) >= 2000, np.asarray(step) >= 3000
     ok_iqm = np.asarray(iqm)[after2k] >= -155
     worst = returns[:, after3k].min() if after3k.any() else np.nan
     met = bool(after2k.any() and ok_iqm.all() and worst >= -250)
@@ -76,11 +76,18 @@ def _pendulum_target(step, returns, iqm):
 
 
 def _mountaincar_target(step, returns, iqm):
-    reached = (returns >= 90).any(axis=1)
-    final = int((returns[:, -1] >= 90).sum())
+    passed = returns >= 90
+    reached = passed.any(axis=1)
+    first = np.argmax(passed, axis=1)  # a seed's first evaluation at or above 90
+    firsts = np.asarray(step)[first[reached]]
+    relapses = int(sum((~passed[i, first[i]:]).sum() for i in np.flatnonzero(reached)))
     n = len(returns)
-    return bool(reached.all()), (f"{int(reached.sum())} of {n} seeds ≥ 90 at some evaluation by "
-                                 f"{step[-1]:,}; {final} of {n} ≥ 90 at {step[-1]:,}")
+    text = (f"{int(reached.sum())} of {n} seeds ≥ 90 at some evaluation by {step[-1]:,}; "
+            f"{int(passed[:, -1].sum())} of {n} ≥ 90 at {step[-1]:,}")
+    if reached.any():
+        text += (f"; first ≥ 90 at {firsts.min():,}-{firsts.max():,} (median {np.median(firsts):,.0f}); "
+                 f"{relapses} evaluations below 90 after a seed's first")
+    return bool(reached.all()), text
 
 
 def _iqm_reaches(threshold):
