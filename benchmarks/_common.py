@@ -200,12 +200,12 @@ def devices_arg(text: str) -> str | int:
     return cpu_devices_argument(text)
 
 
-def setup_devices(devices: str | int, seeds: int, host_loop: bool = False) -> int:
+def setup_devices(devices: str | int, seeds: int) -> int:
     """Give this process its CPU devices before JAX starts, as ``dmlac-jax train --cpu-devices``
     does (``dmlac_jax.devices.configure_cpu_devices``). Returns the count in force."""
     from dmlac_jax.devices import configure_cpu_devices
 
-    return configure_cpu_devices(devices, seeds, host_loop=host_loop)
+    return configure_cpu_devices(devices, seeds)
 
 
 def devices_for(devices: str | int, seeds: int) -> int:

@@ -10,8 +10,8 @@ subprocess so compile time and peak memory are its own.
 Update sizes are the thesis' Pendulum preset for every environment (B=256, U=10, replay 100,000,
 prioritized replay, policy/value 256-128, embeddings 128) with ``learning_starts=1``, so every
 measured step runs the U updates. The seeds are sharded over CPU devices as ``dmlac-jax train``
-shards them (``--devices auto``: ``cpu_devices_for(seeds)`` for the jitted loop, one for a
-Gymnasium env). See benchmarks/README.md for what each column means.
+shards them (``--devices auto``: ``cpu_devices_for(seeds)``, for the jitted loop and the
+Gymnasium host loop alike). See benchmarks/README.md for what each column means.
 """
 
 from __future__ import annotations
@@ -130,7 +130,7 @@ def _worker_gym(spec: dict[str, Any]) -> dict[str, Any]:
 def worker(spec: dict[str, Any]) -> dict[str, Any]:
     import jax
 
-    C.setup_devices(spec.get("devices", "auto"), spec["num_seeds"], host_loop=is_gym(spec["env"]))
+    C.setup_devices(spec.get("devices", "auto"), spec["num_seeds"])
     C.disable_persistent_cache()
 
     out = _worker_gym(spec) if is_gym(spec["env"]) else _worker_jax(spec)
@@ -198,7 +198,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--replay", default="prioritized", choices=("prioritized", "uniform", "original"))
     p.add_argument("--devices", type=C.devices_arg, default="auto", metavar="auto|N",
                    help="CPU devices per configuration, as `dmlac-jax train --cpu-devices` (default auto: "
-                        "cpu_devices_for(seeds); one for a Gymnasium env)")
+                        "cpu_devices_for(seeds))")
     p.add_argument("--json", default=None, help="write all raw results here")
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per configuration")
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)

@@ -190,7 +190,6 @@ def _fmt_num(x: float) -> str:
 def cmd_train(args) -> int:
     config = _config_from_args(args)
     from dmlac_jax.devices import configure_cpu_devices, parse_cpu_devices
-    from dmlac_jax.envs import is_gymnasium_id
     from dmlac_jax.sweep import Sweep, parse_sweep
 
     values = parse_sweep(args.sweep) if args.sweep else None
@@ -198,7 +197,7 @@ def cmd_train(args) -> int:
     members = config.num_seeds * (grid.num_points if grid else 1)
     try:  # before JAX's first computation
         devices = parse_cpu_devices(args.cpu_devices)
-        configure_cpu_devices(devices, members, host_loop=is_gymnasium_id(config.env))
+        configure_cpu_devices(devices, members)
     except (ValueError, RuntimeError) as e:
         raise ValueError(f"--cpu-devices {args.cpu_devices}: {e}") from None
     if grid is not None:
@@ -432,8 +431,7 @@ def make_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-resume", action="store_true", help="ignore a checkpoint in OUT/checkpoint")
     t.add_argument("--cpu-devices", default="auto", metavar="auto|N",
                    help="split a CPU backend into N XLA devices and shard the seeds over them "
-                        "(default auto: dmlac_jax.cpu_devices_for(seeds), 1 for a Gymnasium env; "
-                        "no effect on a GPU)")
+                        "(default auto: dmlac_jax.cpu_devices_for(seeds); no effect on a GPU)")
     t.set_defaults(func=cmd_train)
 
     pl = sub.add_parser("plot", help="overlay the cumulative reward of run directories")

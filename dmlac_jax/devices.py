@@ -93,16 +93,15 @@ def cpu_devices_argument(text: str) -> str | int:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def configure_cpu_devices(spec: str | int, num_seeds: int, *, host_loop: bool = False) -> int:
+def configure_cpu_devices(spec: str | int, num_seeds: int) -> int:
     """What the command lines' ``--cpu-devices`` does: ``spec`` devices, or with ``"auto"``
-    :func:`cpu_devices_for` ``(num_seeds)``, or one when ``host_loop`` (a Gymnasium environment: its
-    host loop runs on one device, and a one-device program runs slower in a process with several).
-    ``"auto"`` in a process where JAX has already started keeps its devices; an explicit count that
-    cannot be had raises :func:`use_cpu_devices`' ``RuntimeError``. Returns the CPU device count
-    in force."""
+    :func:`cpu_devices_for` ``(num_seeds)`` (the same rule for the pure-JAX loop and the Gymnasium
+    host loop). ``"auto"`` in a process where JAX has already started keeps its devices; an
+    explicit count that cannot be had raises :func:`use_cpu_devices`' ``RuntimeError``. Returns the
+    CPU device count in force."""
     if spec != "auto":
         return use_cpu_devices(spec)
     try:
-        return use_cpu_devices(1 if host_loop else cpu_devices_for(num_seeds))
+        return use_cpu_devices(cpu_devices_for(num_seeds))
     except RuntimeError:
         return len(jax.devices("cpu"))

@@ -169,3 +169,23 @@ def test_host_loop_benchmark_times_our_loop_and_the_env(tmp_path):
     assert row["ours"]["steps_per_second"] == pytest.approx(row["ours"]["steps"] / row["ours"]["run_seconds"])
     assert 1 < record["env_only"]["microseconds_per_step"] < 10_000
     assert "U=2: ours" in done.stdout
+
+
+@pytest.mark.slow
+def test_host_devices_benchmark_runs_each_device_count_in_its_own_process(tmp_path):
+    import subprocess
+
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "host_devices.py")
+    out = tmp_path / "host_devices.json"
+    done = subprocess.run([sys.executable, script, "--algos", "ddpg", "--seeds", "2", "--devices", "1,2",
+                           "--steps", "20", "--repeats", "2", "--json", str(out)],
+                          check=True, capture_output=True, text=True, timeout=900)
+    rows = json.loads(out.read_text())["runs"]["reacher-v5/ddpg"]
+    assert len(rows) == 2 and all(set(r) == {"1", "2"} for r in rows)
+    for r in rows:
+        for n, m in r.items():
+            assert m["devices"] == int(n) and m["steps"] == 20
+            assert m["steps_per_second"] == pytest.approx(20 / m["run_seconds"])
+    assert "reacher-v5 ddpg: 1 device(s)" in done.stdout
+    bad = subprocess.run([sys.executable, script, "--seeds", "5", "--devices", "1,2"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "--devices [2] must be counts >= 1 that divide --seeds 5" in bad.stderr

@@ -59,6 +59,49 @@ def test_seed_sharding_over_four_cpu_devices_matches_one_device(xla_flags):
     assert "SHARDING-OK" in out.stdout
 
 
+HOST_LOOP_SCRIPT = textwrap.dedent("""
+    import tempfile, jax, numpy as np, pytest
+    from dmlac_jax import Config, checkpoint as ckpt, train, use_cpu_devices
+    assert use_cpu_devices(4) == 4
+    # The Gymnasium host loop shards its seeds as the pure-JAX loop does, across an interruption and
+    # a resume (both device layouts interrupted alike: the resumed envs restart their episodes).
+    g = Config(env="Pendulum-v1", algo="mbac", replay="uniform", policy_hidden=(16,), value_hidden=(16,),
+               model_hidden=(16,), ensemble_size=2, horizon=2, n_step=2, batch_size=16, learning_starts=10,
+               replay_capacity=500, total_steps=30, chunk_size=10, eval_every=10, eval_episodes=1,
+               num_seeds=4, progress=False)
+    real_save = ckpt.save
+    def save_then_stop(*args, **kwargs):
+        real_save(*args, **kwargs)
+        raise KeyboardInterrupt
+    def interrupted_then_resumed(config):
+        with tempfile.TemporaryDirectory() as d:
+            with pytest.MonkeyPatch.context() as patch:
+                patch.setattr(ckpt, "save", save_then_stop)
+                with pytest.raises(KeyboardInterrupt):
+                    train(config, checkpoint_dir=d)
+            return train(config, checkpoint_dir=d)
+    sharded, single = interrupted_then_resumed(g), interrupted_then_resumed(g.replace(num_devices=1))
+    assert sharded.devices == 4 and single.devices == 1
+    assert len(sharded.state.replay.size.sharding.device_set) == 4
+    assert sharded.rewards.shape == (4, 30) and sharded.evaluations["returns"].shape == (4, 3)
+    np.testing.assert_allclose(sharded.rewards, single.rewards, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(sharded.evaluations["returns"], single.evaluations["returns"], rtol=1e-3, atol=1e-3)
+    for a, b in zip(jax.tree.leaves(sharded.agent), jax.tree.leaves(single.agent)):
+        np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4)
+    print("SHARDING-OK")
+""")
+
+
+@pytest.mark.slow
+def test_host_loop_shards_its_seeds_over_four_cpu_devices_like_one_device():
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run([sys.executable, "-c", HOST_LOOP_SCRIPT], env=env, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "SHARDING-OK" in out.stdout
+
+
 @pytest.mark.parametrize("seeds, cores, devices", [
     (1, 2, 1), (2, 2, 2), (3, 2, 3), (5, 2, 5), (10, 2, 5), (32, 2, 4), (9, 2, 9), (12, 2, 4),
     (7, 1, 7), (6, 1, 2), (32, 16, 32), (48, 16, 48), (64, 16, 32), (5, 16, 5),

@@ -53,19 +53,20 @@ def test_a_presets_mbac_only_settings_are_dropped_under_sac_and_ddpg_but_an_expl
     assert Config.preset("mountaincar-v0", disagreement_bonus=0.0).disagreement_bonus == 0.0
 
 
-def _fake_group(root, algo, seeds, returns):
+def _fake_group(root, algo, seeds, returns, devices=1):
     d = os.path.join(root, "pendulum-v1", algo, f"seeds-{seeds[0]}-{seeds[-1]}")
     os.makedirs(d)
     with open(os.path.join(d, "evals.json"), "w") as f:
         json.dump({"task": "pendulum-v1", "algo": algo, "seeds": seeds, "step": [1000, 2000],
-                   "returns": returns, "wall_seconds": 60.0, "updates_per_second": 10.0, "command": f"run {algo}"}, f)
+                   "returns": returns, "wall_seconds": 60.0, "updates_per_second": 10.0, "devices": devices,
+                   "command": f"run {algo}"}, f)
 
 
 def test_report_statistics_match_an_independent_computation(tmp_path):
     rng = np.random.default_rng(0)
     new = rng.normal([-400, -150], 30, size=(8, 2))
     base = rng.normal([-900, -300], 60, size=(8, 2))
-    _fake_group(tmp_path, "mbac", list(range(0, 4)), new[:4].tolist())
+    _fake_group(tmp_path, "mbac", list(range(0, 4)), new[:4].tolist(), devices=3)
     _fake_group(tmp_path, "mbac", list(range(4, 8)), new[4:].tolist())
     _fake_group(tmp_path, "sac", list(range(0, 8)), base.tolist())
     _fake_group(tmp_path, "sac", list(range(20, 24)), base[:4].tolist())  # seeds no other algo ran
@@ -92,7 +93,7 @@ def test_report_statistics_match_an_independent_computation(tmp_path):
     assert text.startswith("intro") and "old tables" not in text and "| mbac | 6 |" in text
     assert "Target: IQM ≥ -155 at every evaluation from 2,000 on" in text and "| sac | no |" in text
     # Wall time of the groups that ran the compared seeds (60 s each): mbac's two, sac's first only.
-    assert "| mbac | 2.0 min | 10, 10 | 2-7 |" in text and "| sac | 1.0 min | 10 | 2-7 |" in text
+    assert "| mbac | 2.0 min | 10, 10 | 3, 1 | 2-7 |" in text and "| sac | 1.0 min | 10 | 1 | 2-7 |" in text
     assert (tmp_path / "pendulum-v1.png").exists() and (tmp_path / "pendulum-v1-profile.png").exists()
 
 

@@ -45,7 +45,7 @@ def load_task(task_dir: str) -> dict[str, dict]:
         a["seeds"] += g["seeds"]
         a["returns"] += g["returns"]
         a["groups"].append({"seeds": g["seeds"], "wall_seconds": g["wall_seconds"],
-                            "updates_per_second": g["updates_per_second"]})
+                            "updates_per_second": g["updates_per_second"], "devices": g.get("devices")})
         if g["command"] not in a["commands"]:
             a["commands"].append(g["command"])
     for a in out.values():
@@ -212,12 +212,13 @@ def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, ou
                   "", "| over | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 1)]
         for other, per_k in stats["probability_of_improvement"].items():
             lines.append(f"| {other} | " + " | ".join(f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in per_k) + " |")
-    lines += ["", "| algorithm | wall time (the groups of these seeds) | updates/s of each seed | training seeds |",
-              "|---|---|---|---|"]
+    lines += ["", "| algorithm | wall time (the groups of these seeds) | updates/s of each seed | CPU devices | "
+              "training seeds |", "|---|---|---|---|---|"]
     for algo, a in runs.items():
         ups = ", ".join(f"{g['updates_per_second']:.0f}" for g in a["groups"] if g["updates_per_second"])
+        devices = ", ".join(str(g["devices"] or "-") for g in a["groups"])  # peers: their own layout
         wall = sum(g["wall_seconds"] for g in a["groups"])
-        lines.append(f"| {algo} | {wall / 60:.1f} min | {ups} | {a['seeds'][0]}-{a['seeds'][-1]} |")
+        lines.append(f"| {algo} | {wall / 60:.1f} min | {ups} | {devices} | {a['seeds'][0]}-{a['seeds'][-1]} |")
     commands = dict.fromkeys(c for a in runs.values() for c in a["commands"])  # once each, in order
     lines += ["", "Produced by:", "", "```", *commands, "python benchmarks/standard/report.py", "```", ""]
     return "\n".join(lines)

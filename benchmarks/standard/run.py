@@ -116,6 +116,7 @@ def run_group(run_dir: str, task: str, config, command: str) -> dict:
         "updates": result.updates,
         "updates_per_second": own_updates / result.run_seconds if result.run_seconds else None,
         "attempts": len(attempts),
+        "devices": result.devices,
         "config": config.to_dict(),
         "command": command,
     }
@@ -143,12 +144,9 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
-    from dmlac_jax.config import PRESETS
     from dmlac_jax.devices import configure_cpu_devices
-    from dmlac_jax.envs import is_gymnasium_id
 
-    # Seeds sharded over CPU devices as the CLI does (one device for a Gymnasium host loop).
-    configure_cpu_devices("auto", args.group, host_loop=is_gymnasium_id(PRESETS[args.task]["env"]))
+    configure_cpu_devices("auto", args.group)  # seeds sharded over CPU devices as the CLI does
     command = "python benchmarks/standard/run.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     for algo in args.algos.split(","):
         for first in range(args.seed, args.seed + args.seeds, args.group):

@@ -18,6 +18,7 @@ from dmlac_jax.replay import Transition
 from dmlac_jax.sweep import Sweep, describe_member
 from dmlac_jax.training.compile import compiler_options, matmul_precision
 from dmlac_jax.training.recorder import Recorder, nonfinite_env_message
+from dmlac_jax.training.sharding import fetch, replicated, seed_sharding
 from dmlac_jax.training.setup import (
     build_gym_env, check_eval_env, gym_env_seeds, init_learner, learner_keys, make_components, validate_env_spec)
 from dmlac_jax.training.state import EnvironmentFailed, TrainResult
@@ -50,26 +51,30 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
 
     keys = learner_keys(config, sweep)
     hypers = sweep.member_hypers(sweep.seeds_per_point(config.num_seeds)) if sweep else {}
+    sharding = seed_sharding(config)
     t_init = time.perf_counter()  # the initial-learner program compiles agent.init
     if init is None:
-        learners = jax.jit(jax.vmap(lambda k, h: init_learner(parts, k, hypers=h)))(keys, hypers)
+        learners = jax.jit(jax.vmap(lambda k, h: init_learner(parts, k, hypers=h)), **_on_seeds(sharding))(keys, hypers)
     else:
-        learners = jax.jit(jax.vmap(lambda k, a: init_learner(parts, k, a)))(keys, init.agent)
+        learners = jax.jit(jax.vmap(lambda k, a: init_learner(parts, k, a)), **_on_seeds(sharding))(keys, init.agent)
     jax.block_until_ready(learners)
     init_seconds = time.perf_counter() - t_init
 
     t_done, saved_logs = 0, None
     if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
         learners, t_done, saved_logs = ckpt.load(checkpoint_dir, config, learners, sweep)
+        learners = jax.device_put(learners, sharding) if sharding is not None else learners
         # The environments restart an episode, so the exploration noise restarts too.
         learners = learners.replace(explore=jax.vmap(parts.exploration.reset, in_axes=(0, None))(
             learners.explore, jnp.bool_(True)))
 
     # Donated: both return the whole learner, which must not be copied at every step. Between
-    # chunk ends one fused call per step learns from the step and picks the next action.
-    act = jax.jit(jax.vmap(partial(act_step, parts), in_axes=(0, 0, None)), donate_argnums=(0,))
+    # chunk ends one fused call per step learns from the step and picks the next action. With
+    # several devices the seeds' shards run concurrently.
+    act = jax.jit(jax.vmap(partial(act_step, parts), in_axes=(0, 0, None)), donate_argnums=(0,),
+                  **_on_seeds(sharding, seeded_args=2))
     learn_act = jax.jit(jax.vmap(partial(learn_then_act, parts), in_axes=(0, 0, 0, 0, None)),
-                        donate_argnums=(0,))
+                        donate_argnums=(0,), **_on_seeds(sharding, seeded_args=4))
 
     obs = np.stack([_checked(config, 0, i, env.reset, sweep) for i, env in enumerate(envs)])
     episode_return = np.zeros(config.num_seeds)
@@ -130,11 +135,24 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
             if chunk_end:
                 chunk = {k: np.stack([np.asarray(p[k]) for p in pending], axis=1) for k in pending[0]}
                 run_seconds += time.perf_counter() - t_start
-                recorder.record(chunk, t + 1 - chunk_start, t + 1, learners.agent,
-                                lambda: jax.device_get(learners))
+                recorder.record(chunk, t + 1 - chunk_start, t + 1, learners.agent, lambda: fetch(learners))
                 pending, chunk_start, t_start = [], t + 1, time.perf_counter()
     return recorder.result(learners, compile_seconds, run_seconds, spec.action_low, spec.action_high,
-                           steps_run=config.total_steps - t_done)
+                           steps_run=config.total_steps - t_done,
+                           devices=1 if sharding is None else sharding.mesh.size)
+
+
+def _on_seeds(sharding, seeded_args: int | None = None) -> dict:
+    """``jax.jit`` placement for a program over seeds: every output on the seed sharding (left to
+    XLA, a zero-size leaf would come back replicated); with ``seeded_args``, that many leading
+    arguments on it too (the host's arrays are split as they go in) and a last one, the step
+    index, replicated. Nothing on one device."""
+    if sharding is None:
+        return {}
+    placement = {"out_shardings": sharding}
+    if seeded_args is not None:
+        placement["in_shardings"] = (sharding,) * seeded_args + (replicated(sharding),)
+    return placement
 
 
 def _checked(config: Config, t: int, seed: int, call, sweep: Sweep | None = None):
