@@ -107,6 +107,7 @@ def machine_info() -> dict[str, Any]:
 
 
 def write_json(path: str, payload: dict[str, Any]) -> None:
+    """Write ``payload`` to ``path`` atomically (indented JSON) and say so."""
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
     tmp = path + ".tmp"
@@ -114,6 +115,7 @@ def write_json(path: str, payload: dict[str, Any]) -> None:
         json.dump(payload, f, indent=2, default=_json_default)
         f.write("\n")
     os.replace(tmp, path)
+    print(f"wrote {path}")
 
 
 def _json_default(x):

@@ -92,7 +92,6 @@ def main(argv=None) -> int:
             print(line, flush=True)
     if args.json:
         C.write_json(args.json, record)
-        print(f"wrote {args.json}")
     return 0
 
 

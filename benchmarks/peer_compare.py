@@ -657,7 +657,6 @@ def main(argv=None) -> int:
           f"{payload['machine'].get('loadavg_1m_5m_15m')}")
     if args.json:
         C.write_json(args.json, payload)
-        print(f"wrote {args.json}")
     return 1 if any("error" in r for r in results) else 0
 
 

@@ -540,7 +540,6 @@ def main(argv=None) -> int:
                "reference_matmul": reference, "results": results}
     if args.json:
         C.write_json(args.json, payload)
-        print(f"wrote {args.json}")
     return 0
 
 

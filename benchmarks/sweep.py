@@ -120,7 +120,6 @@ def main(argv=None) -> int:
                   "machine": C.machine_info(),
                   "settings": vars(args), "runs": runs, "medians": summary}
         C.write_json(args.json, record)
-        print(f"wrote {args.json}")
     return 0
 
 

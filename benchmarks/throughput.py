@@ -249,7 +249,6 @@ def main(argv=None) -> int:
                "args": vars(args), "results": results}
     if args.json:
         C.write_json(args.json, payload)
-        print(f"wrote {args.json}")
     return 1 if any("error" in r for r in results) else 0
 
 
