@@ -10,7 +10,8 @@ Usage::
 
 ``TASK`` is a standard preset: ``pendulum-v1``, ``mountaincar-v0``, ``reacher-v5`` or
 ``halfcheetah-v5``. Every algorithm runs on the same training seeds ``seed .. seed + seeds - 1``,
-``--group`` seeds vmapped per ``train`` call, and is evaluated on the same evaluation seeds
+``--group`` seeds per ``train`` call (vmapped, and sharded over ``cpu_devices_for(group)`` CPU
+devices as ``dmlac-jax train`` shards them), and is evaluated on the same evaluation seeds
 (Gymnasium seed 10,000 + t + the seed's index in its group at step t).
 Each group is checkpointed after every chunk; rerunning the command resumes an interrupted group
 and skips a finished one (``--force`` starts the selected ones afresh). Output under
@@ -131,7 +132,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--algos", default="mbac,sac", help="comma-separated algorithms (mbac, sac, ddpg, dmlac)")
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--seed", type=int, default=0, help="first training seed")
-    p.add_argument("--group", type=int, default=5, help="seeds vmapped in one train call")
+    p.add_argument("--group", type=int, default=5, help="seeds in one train call")
     p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
     p.add_argument("--eval-every", type=int)
     p.add_argument("--eval-episodes", type=int)
