@@ -525,7 +525,10 @@ PRESETS.update({
     # models' disagreement as an optimism bonus for mbac (dropped under algo="sac"/"ddpg").
     "mountaincar-v0": dict(_STANDARD, env="mountaincar", total_steps=20_000, replay_capacity=20_000,
                            warmup="ou", warmup_episodes=1, warmup_terminations=1, disagreement_bonus=1.0),
-    "reacher-v5": dict(_STANDARD, env="Reacher-v5", total_steps=20_000, replay_capacity=20_000),
+    # Adam 1e-3 for the policy and critics: at 3e-4 no algorithm reached IQM -4.5 by 20k steps
+    # (docs/STANDARD.md, "Reacher-v5").
+    "reacher-v5": dict(_STANDARD, env="Reacher-v5", total_steps=20_000, replay_capacity=20_000,
+                       policy_lr=1e-3, critic_lr=1e-3),
     "halfcheetah-v5": dict(_STANDARD, env="HalfCheetah-v5", total_steps=50_000, replay_capacity=50_000,
                            policy_hidden=(256, 256), embed_dim=256, sa_hidden=(256,), value_hidden=(256, 256),
                            model_hidden=(200, 200, 200, 200), layer_norm=True),
