@@ -64,6 +64,11 @@ def median(xs) -> float:
     return float(statistics.median(xs))
 
 
+def median_ratio(rows: list[dict], num: str, den: str, key: str = "steps_per_second") -> float:
+    """The median over repeats of ``row[num][key] / row[den][key]`` (ratios measured together)."""
+    return median(r[num][key] / r[den][key] for r in rows)
+
+
 def time_calls(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> list[float]:
     """Wall times of ``repeats`` calls of ``fn`` (which must block on its result)."""
     for _ in range(warmup):

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import subprocess
 import sys
 
@@ -86,8 +85,8 @@ def main(argv=None) -> int:
             base = str(counts[0])
             line = f"{task} {algo}:"
             for n in map(str, counts):
-                med = statistics.median(r[n]["steps_per_second"] for r in rows)
-                ratio = statistics.median(r[n]["steps_per_second"] / r[base]["steps_per_second"] for r in rows)
+                med = C.median(r[n]["steps_per_second"] for r in rows)
+                ratio = C.median_ratio(rows, n, base)
                 line += f" {n} device(s) {med:.2f} steps/s ({ratio:.2f}x);"
             print(line, flush=True)
     if args.json:

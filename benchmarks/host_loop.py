@@ -127,7 +127,7 @@ def main(argv=None) -> int:
         share = env["microseconds_per_step"] * 1e-6 * med["ours"]
         line += f" (the env's own step is {100 * share:.0f}% of ours)"
         if "sbx" in med:
-            ratio = statistics.median(r["ours"]["steps_per_second"] / r["sbx"]["steps_per_second"] for r in rows)
+            ratio = C.median_ratio(rows, "ours", "sbx")
             line += f", sbx {med['sbx']:.1f} steps/s; ours / sbx {ratio:.2f}x"
         print(line, flush=True)
     if args.json:

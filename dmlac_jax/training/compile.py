@@ -16,7 +16,7 @@ from jax.sharding import NamedSharding
 from dmlac_jax.config import Config
 from dmlac_jax.envs import JaxEnv
 from dmlac_jax.training.setup import Components
-from dmlac_jax.training.sharding import replicated
+from dmlac_jax.training.sharding import replicated, seed_placement
 from dmlac_jax.training.state import LoopState
 from dmlac_jax.training.step import run_chunk
 
@@ -53,10 +53,8 @@ def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chun
     if key not in _COMPILED:
         if len(_COMPILED) >= _MAX_COMPILED:  # a sweep in one process keeps only recent programs
             _COMPILED.pop(next(iter(_COMPILED)))
-        # Outputs on the seed sharding too: left to XLA, a zero-size leaf (uniform replay's
-        # priorities, [seeds, 0]) comes back replicated and would not fit the next call.
-        placement = {} if sharding is None else {"out_shardings": sharding}
-        run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,), **placement)
+        run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,),
+                      **seed_placement(sharding))
         t0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=replicated(sharding))
         with matmul_precision(parts.config):
             lowered = run.lower(signature, t0)

@@ -18,7 +18,7 @@ from dmlac_jax.replay import Transition
 from dmlac_jax.sweep import Sweep, describe_member
 from dmlac_jax.training.compile import compiler_options, matmul_precision
 from dmlac_jax.training.recorder import Recorder, nonfinite_env_message
-from dmlac_jax.training.sharding import fetch, replicated, seed_sharding
+from dmlac_jax.training.sharding import fetch, seed_placement, seed_sharding
 from dmlac_jax.training.setup import (
     build_gym_env, check_eval_env, gym_env_seeds, init_learner, learner_keys, make_components, validate_env_spec)
 from dmlac_jax.training.state import EnvironmentFailed, TrainResult
@@ -54,9 +54,11 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
     sharding = seed_sharding(config)
     t_init = time.perf_counter()  # the initial-learner program compiles agent.init
     if init is None:
-        learners = jax.jit(jax.vmap(lambda k, h: init_learner(parts, k, hypers=h)), **_on_seeds(sharding))(keys, hypers)
+        learners = jax.jit(jax.vmap(lambda k, h: init_learner(parts, k, hypers=h)),
+                           **seed_placement(sharding))(keys, hypers)
     else:
-        learners = jax.jit(jax.vmap(lambda k, a: init_learner(parts, k, a)), **_on_seeds(sharding))(keys, init.agent)
+        learners = jax.jit(jax.vmap(lambda k, a: init_learner(parts, k, a)),
+                           **seed_placement(sharding))(keys, init.agent)
     jax.block_until_ready(learners)
     init_seconds = time.perf_counter() - t_init
 
@@ -72,9 +74,9 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
     # chunk ends one fused call per step learns from the step and picks the next action. With
     # several devices the seeds' shards run concurrently.
     act = jax.jit(jax.vmap(partial(act_step, parts), in_axes=(0, 0, None)), donate_argnums=(0,),
-                  **_on_seeds(sharding, seeded_args=2))
+                  **seed_placement(sharding, seeded_args=2))
     learn_act = jax.jit(jax.vmap(partial(learn_then_act, parts), in_axes=(0, 0, 0, 0, None)),
-                        donate_argnums=(0,), **_on_seeds(sharding, seeded_args=4))
+                        donate_argnums=(0,), **seed_placement(sharding, seeded_args=4))
 
     obs = np.stack([_checked(config, 0, i, env.reset, sweep) for i, env in enumerate(envs)])
     episode_return = np.zeros(config.num_seeds)
@@ -140,19 +142,6 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
     return recorder.result(learners, compile_seconds, run_seconds, spec.action_low, spec.action_high,
                            steps_run=config.total_steps - t_done,
                            devices=1 if sharding is None else sharding.mesh.size)
-
-
-def _on_seeds(sharding, seeded_args: int | None = None) -> dict:
-    """``jax.jit`` placement for a program over seeds: every output on the seed sharding (left to
-    XLA, a zero-size leaf would come back replicated); with ``seeded_args``, that many leading
-    arguments on it too (the host's arrays are split as they go in) and a last one, the step
-    index, replicated. Nothing on one device."""
-    if sharding is None:
-        return {}
-    placement = {"out_shardings": sharding}
-    if seeded_args is not None:
-        placement["in_shardings"] = (sharding,) * seeded_args + (replicated(sharding),)
-    return placement
 
 
 def _checked(config: Config, t: int, seed: int, call, sweep: Sweep | None = None):

@@ -41,6 +41,20 @@ def replicated(sharding: NamedSharding | None) -> NamedSharding | None:
     return None if sharding is None else NamedSharding(sharding.mesh, PartitionSpec())
 
 
+def seed_placement(sharding: NamedSharding | None, seeded_args: int | None = None) -> dict:
+    """``jax.jit`` placement for a program over seeds: every output on the seed sharding (left to
+    XLA, a zero-size leaf such as uniform replay's ``[seeds, 0]`` priorities comes back replicated
+    and would not fit the next call); with ``seeded_args``, that many leading arguments on it too
+    (host arrays are split as they go in) and one last argument, the step index, replicated.
+    Nothing on one device."""
+    if sharding is None:
+        return {}
+    placement = {"out_shardings": sharding}
+    if seeded_args is not None:
+        placement["in_shardings"] = (sharding,) * seeded_args + (replicated(sharding),)
+    return placement
+
+
 def fetch(tree: Any) -> Any:
     """Bring a (possibly multi-host, seed-sharded) pytree to the host as numpy."""
     if jax.process_count() > 1:
