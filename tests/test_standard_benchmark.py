@@ -25,6 +25,7 @@ def _load(name):  # by path, under its own name: benchmarks/thesis has scripts o
 
 
 report, standard_run, spread = _load("report"), _load("run"), _load("spread")
+pendulum_optimal = _load("pendulum_optimal")
 peer, peer_sbx, peer_rejax = _load("_peer"), _load("peer_sbx"), _load("peer_rejax")
 
 
@@ -180,6 +181,54 @@ def test_evaluation_par_replays_the_protocols_own_episode_sets():
     assert table.shape == (2, 2)
     np.testing.assert_allclose(np.diag(table), result.evaluations["returns"][:, -1], rtol=1e-9)
     assert table[0, 0] != table[0, 1]  # the sets differ
+
+
+def test_the_optimal_controllers_dynamics_are_gymnasiums_pendulum_step():
+    import gymnasium as gym
+
+    env = gym.make("Pendulum-v1").unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        theta, speed, u = rng.uniform(-4, 4), rng.uniform(-8, 8), rng.uniform(-2, 2)
+        env.state = np.array([theta, speed])
+        _, r, *_ = env.step(np.array([u], np.float32))
+        mine = pendulum_optimal.dynamics(np, theta, speed, np.float32(u))
+        np.testing.assert_allclose(mine, (r, *env.state), rtol=1e-5, atol=1e-6)
+
+
+def test_the_optimal_controllers_grid_interpolates_bilinearly_and_wraps_theta():
+    grid = pendulum_optimal.Grid(8, 5)  # theta step pi/4, speed step 4
+    values = np.arange(40.0).reshape(8, 5)
+    at = lambda th, sp: float(grid.interp(values, np.float32(th), np.float32(sp)))  # noqa: E731
+    assert at(grid.theta[3], grid.speed[2]) == pytest.approx(values[3, 2])
+    assert at(grid.theta[3], 2.0) == pytest.approx(0.5 * (values[3, 2] + values[3, 3]))  # half a speed step
+    assert at(grid.theta[3] + np.pi / 8, -8.0) == pytest.approx(0.5 * (values[3, 0] + values[4, 0]))
+    # theta = pi - pi/8 lies half-way between the last node (3 pi / 4) and the first (-pi = pi).
+    assert at(np.pi - np.pi / 8, 8.0) == pytest.approx(0.5 * (values[7, 4] + values[0, 4]))
+    assert at(grid.theta[1] + 2 * np.pi, 0.0) == pytest.approx(values[1, 2])
+
+
+def test_the_optimal_controller_swings_up_from_rest_and_scores_its_dp_value():
+    """From hanging at rest (theta = pi) the DP controller swings up and holds the pendulum upright
+    in the real env, and its return is the DP's value there (coarse grid, a few per cent)."""
+    grid = pendulum_optimal.Grid(120, 81)
+    values = pendulum_optimal.solve(grid, 21)
+    assert values.shape == (201, 120, 81) and not values[-1].any()
+    act = pendulum_optimal.controller(grid, values, 101)
+    predicted = float(grid.interp(values[0], np.float32(np.pi), np.float32(0.0)))
+    state, total = np.array([np.pi]), np.array([0.0])
+    speed = np.array([0.0])
+    for t in range(pendulum_optimal.EPISODE):
+        r, state, speed = pendulum_optimal.dynamics(np, state, speed, act(t, state, speed))
+        total += r
+    assert abs(pendulum_optimal.angle_normalize(state[0])) < 0.05 and abs(speed[0]) < 0.1
+    assert -450 < total[0] < -200 and total[0] == pytest.approx(predicted, rel=0.01)
+    # In the real env, from the start states of an evaluation's episode set (env seed 10,500 then
+    # its next reset): the returns are the DP's values at those states.
+    returns, dp = pendulum_optimal.play(act, lambda th, sp: np.asarray(grid.interp(values[0], th, sp)), [10_500], 2)
+    assert returns.shape == dp.shape == (1, 2)
+    np.testing.assert_allclose(returns, dp, rtol=0.05, atol=3.0)
 
 
 def test_the_peers_run_the_presets_sac_settings_and_evaluation():
