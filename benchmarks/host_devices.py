@@ -34,7 +34,7 @@ def measure(task: str, algo: str, seeds: int, steps: int) -> dict:
                            eval_every=None, chunk_size=steps, progress=False)
     result = train(config)
     return {"steps_per_second": result.steps_run / result.run_seconds,
-            "updates_per_second_per_seed": result.steps_run * config.updates_per_step / result.run_seconds,
+            "updates_per_second_per_seed": result.update_steps * config.updates_per_step / result.run_seconds,
             "run_seconds": result.run_seconds, "compile_seconds": result.compile_seconds,
             "steps": result.steps_run, "devices": result.devices}
 

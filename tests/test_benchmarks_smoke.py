@@ -31,6 +31,15 @@ def _keep_compilation_cache():
     jax.config.update("jax_enable_compilation_cache", before)
 
 
+def test_median_ratio_is_the_median_of_the_per_repeat_ratios_not_a_ratio_of_medians():
+    import _common
+
+    rows = [{"a": {"v": 2.0}, "b": {"v": 1.0}}, {"a": {"v": 3.0}, "b": {"v": 3.0}},
+            {"a": {"v": 12.0}, "b": {"v": 4.0}}]  # ratios 2, 1, 3; medians 3 / 3 = 1
+    assert _common.median_ratio(rows, "a", "b", key="v") == 2.0
+    assert _common.median_ratio(rows, "b", "a", key="v") == 0.5
+
+
 def test_flops_hand_count_and_hlo_trip_counts():
     # One hidden layer of width 4 everywhere; B = 2 (so FLOPs = 2 * B * MACs = 4 * MACs), n = 2.
     c = Config.preset("pendulum", policy_hidden=(4,), value_hidden=(4,), embed_dim=4, sa_hidden=(4,),
@@ -185,7 +194,11 @@ def test_host_devices_benchmark_runs_each_device_count_in_its_own_process(tmp_pa
     for r in rows:
         for n, m in r.items():
             assert m["devices"] == int(n) and m["steps"] == 20
-            assert m["steps_per_second"] == pytest.approx(20 / m["run_seconds"])
+            assert m["updates_per_second_per_seed"] <= m["steps_per_second"] * 1.0001  # U = 1, no update before step 1
+    # The printed speed-up is the median of the per-repeat ratios of the stored rows.
+    import _common
+
+    assert f"({_common.median_ratio(rows, '2', '1'):.2f}x)" in done.stdout
     assert "reacher-v5 ddpg: 1 device(s)" in done.stdout
     bad = subprocess.run([sys.executable, script, "--seeds", "5", "--devices", "1,2"], capture_output=True, text=True)
     assert bad.returncode != 0 and "--devices [2] must be counts >= 1 that divide --seeds 5" in bad.stderr

@@ -209,6 +209,60 @@ def test_the_optimal_controllers_grid_interpolates_bilinearly_and_wraps_theta():
     assert at(grid.theta[1] + 2 * np.pi, 0.0) == pytest.approx(values[1, 2])
 
 
+def test_the_optimal_controllers_last_two_backups_match_an_independent_numpy_scipy_recursion():
+    """``V_200 = 0``, ``V_199 = max_u r`` and ``V_198`` recomputed with scipy's interpolator on a
+    theta axis closed by hand (the node at pi repeats -pi): the time indexing and the wrap."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    grid = pendulum_optimal.Grid(24, 17)
+    values = pendulum_optimal.solve(grid, 9)
+    theta, speed = np.meshgrid(grid.theta, grid.speed, indexing="ij")
+    torques = np.linspace(-2, 2, 9)
+    assert not values[200].any()
+    np.testing.assert_allclose(values[199], -(pendulum_optimal.angle_normalize(theta) ** 2 + 0.1 * speed ** 2),
+                               rtol=1e-5, atol=1e-5)  # u = 0 is among the torques
+    closed = RegularGridInterpolator((np.append(grid.theta, np.pi), grid.speed),
+                                     np.concatenate([values[199], values[199][:1]]).astype(np.float64))
+    best = np.full(theta.shape, -np.inf)
+    for u in torques:
+        r = -(pendulum_optimal.angle_normalize(theta) ** 2 + 0.1 * speed ** 2 + 0.001 * u ** 2)
+        sp2 = np.clip(speed + (15.0 * np.sin(theta) + 3.0 * u) * 0.05, -8, 8)
+        th2 = pendulum_optimal.angle_normalize(theta + sp2 * 0.05)
+        best = np.maximum(best, r + closed(np.stack([th2, sp2], axis=-1)))
+    np.testing.assert_allclose(values[198], best, rtol=1e-4, atol=1e-4)
+    assert np.all(values[:-1] <= values[1:] + 1e-4)  # more steps to go: more cost to come
+
+
+def test_the_optimal_controller_plays_the_protocols_start_states():
+    """``play``'s episodes for sets seeded s, s + 1 are the evaluation's: each env seeded at its
+    first reset (as :func:`dmlac_jax.evaluation.episode_returns`), then reset unseeded."""
+    from dmlac_jax.envs.gym_env import GymnasiumEnv
+
+    starts = []
+
+    def record(t, theta, speed):
+        if t == 0:
+            starts.append(np.stack([np.cos(theta), np.sin(theta), speed], axis=1))
+        return np.zeros_like(theta)
+
+    returns, _ = pendulum_optimal.play(record, lambda th, sp: np.zeros_like(th), [10_300, 10_301], 2)
+    assert returns.shape == (2, 2)
+    for i, seed in enumerate([10_300, 10_301]):
+        env = GymnasiumEnv("Pendulum-v1", seed=seed, time_limit="standard")
+        for e in range(2):
+            np.testing.assert_allclose(starts[e][i], env.reset(), rtol=1e-6, atol=1e-6)
+
+
+def test_the_optimal_controller_lines_up_stored_groups_by_their_seeds_place(tmp_path):
+    """Two stored groups of 5: every seed keeps its place in its group (the episode set it met)."""
+    for first in (100, 105):
+        _fake_group(tmp_path, "mbac", list(range(first, first + 5)), (np.arange(10.0).reshape(5, 2) + first).tolist())
+    runs = pendulum_optimal.stored_runs(str(tmp_path / "pendulum-v1"))
+    assert runs["mbac"]["offsets"] == [0, 1, 2, 3, 4] * 2
+    np.testing.assert_array_equal(runs["mbac"]["returns"]["2000"],
+                                  np.concatenate([np.arange(1.0, 10, 2) + 100, np.arange(1.0, 10, 2) + 105]))
+
+
 def test_the_optimal_controller_swings_up_from_rest_and_scores_its_dp_value():
     """From hanging at rest (theta = pi) the DP controller swings up and holds the pendulum upright
     in the real env, and its return is the DP's value there (coarse grid, a few per cent)."""

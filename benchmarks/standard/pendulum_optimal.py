@@ -16,10 +16,13 @@ bilinear interpolation, the best of ``--actions`` torques per state,
 
 The controller then plays the real Gymnasium env with the greedy torque of a one-step lookahead
 over ``--lookahead`` torques on the env's exact state. It meets the protocol's episodes: at
-evaluation step ``t`` seed ``i`` of a 10-seed group meets env seed 10,000 + t + i and its next
-episodes (the protocol's ``eval_episodes``). The IQM over the 10 sets (rliable) of this one
-controller is what the start states of that evaluation give a controller close to optimal; the
-DP's own values at the start states tell how close (they are the grid's estimate of the optimum).
+evaluation step ``t`` seed ``i`` of a group meets env seed 10,000 + t + i and its next episodes
+(the protocol's ``eval_episodes``); the controller plays sets ``i = 0 .. --sets - 1``. The IQM
+over those sets (rliable) is what the start states of that evaluation give a controller close to
+optimal; the DP's own values at the start states are the grid's estimate of the optimal returns
+(an estimate, not a bound: interpolation errs both ways), and a finer grid agreeing tells how
+close it is. ``dynamics`` is written out here, not imported from ``dmlac_jax.envs``, so that it
+is checked against Gymnasium's own step on its own (``tests/test_standard_benchmark.py``).
 Prints a line per evaluation and writes ``--out``; with ``--compare``, the stored runs' IQMs beside
 it and each seed's gap to the controller on its own episode set; with ``--final-episodes``, the
 stored final policies (from their checkpoints) and the controller on the same episodes.
@@ -30,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import time
 
@@ -68,12 +72,13 @@ class Grid:
 
     def interp(self, values, theta, speed):
         """Bilinear interpolation of ``values [n_theta, n_speed]`` at ``theta``, ``speed`` (any
-        shape; theta wraps around, speed lies in [-8, 8]). jax.numpy."""
+        shape; theta wraps around, speed is clipped to [-8, 8]). jax.numpy."""
         import jax.numpy as jnp
 
         x = (angle_normalize(theta) + np.pi) / self.h_theta
-        y = jnp.clip((speed + MAX_SPEED) / self.h_speed, 0.0, self.n_speed - 1 - 1e-6)
-        i0, j0 = jnp.floor(x).astype(jnp.int32), jnp.floor(y).astype(jnp.int32)
+        y = jnp.clip((speed + MAX_SPEED) / self.h_speed, 0.0, self.n_speed - 1)
+        i0 = jnp.floor(x).astype(jnp.int32)
+        j0 = jnp.minimum(jnp.floor(y).astype(jnp.int32), self.n_speed - 2)  # speed 8: the top cell, fy = 1
         fx, fy = x - i0, y - j0
         i0, i1 = i0 % self.n_theta, (i0 + 1) % self.n_theta
         j1 = j0 + 1
@@ -81,45 +86,54 @@ class Grid:
                 + (1 - fx) * fy * values[i0, j1] + fx * fy * values[i1, j1])
 
 
-def solve(grid: Grid, n_actions: int):
-    """``[EPISODE + 1, n_theta, n_speed]``: ``V_t`` on the grid for ``t = 0, ..., 200`` (jitted
-    backward recursion by ``lax.scan``; float64 off, float32 values)."""
+def bellman_backup(grid: Grid, n_actions: int, discount: float = 1.0):
+    """``backup(v_next [n_theta, n_speed]) -> v``: ``v(s) = max_u [r(s, u) + discount
+    v_next(f(s, u))]`` on the grid's nodes over ``n_actions`` torques spanning [-2, 2] (a
+    ``lax.scan`` over the torques)."""
     import jax
     import jax.numpy as jnp
 
-    theta, speed = jnp.meshgrid(jnp.asarray(grid.theta), jnp.asarray(grid.speed), indexing="ij")
+    theta, speed = jnp.meshgrid(jnp.asarray(grid.theta, jnp.float32), jnp.asarray(grid.speed, jnp.float32),
+                                indexing="ij")
     torques = jnp.linspace(-MAX_TORQUE, MAX_TORQUE, n_actions)
 
-    def backup(v_next, _):
+    def backup(v_next):
         def one_torque(best, u):
             r, th2, sp2 = dynamics(jnp, theta, speed, u)
-            return jnp.maximum(best, r + grid.interp(v_next, th2, sp2)), None
+            return jnp.maximum(best, r + discount * grid.interp(v_next, th2, sp2)), None
 
-        v, _ = jax.lax.scan(one_torque, jnp.full_like(v_next, -jnp.inf), torques)
+        return jax.lax.scan(one_torque, jnp.full_like(v_next, -jnp.inf), torques)[0]
+
+    return backup
+
+
+def solve(grid: Grid, n_actions: int) -> np.ndarray:
+    """``[EPISODE + 1, n_theta, n_speed]``: ``V_t`` on the grid for ``t = 0, ..., 200``
+    (``V_200 = 0``; the jitted backward recursion by ``lax.scan``, float32)."""
+    import jax
+    import jax.numpy as jnp
+
+    backup = bellman_backup(grid, n_actions)
+
+    def step(v_next, _):
+        v = backup(v_next)
         return v, v
 
-    _, values = jax.jit(lambda v: jax.lax.scan(backup, v, None, length=EPISODE))(jnp.zeros(theta.shape))
-    return np.concatenate([np.asarray(values)[::-1], np.zeros((1,) + theta.shape, np.float32)])
+    _, values = jax.jit(lambda v: jax.lax.scan(step, v, None, length=EPISODE))(
+        jnp.zeros((grid.n_theta, grid.n_speed), jnp.float32))  # values[k] = V_{199 - k}
+    return np.concatenate([np.asarray(values)[::-1], np.zeros((1, grid.n_theta, grid.n_speed), np.float32)])
 
 
-def solve_discounted(grid: Grid, n_actions: int, discount: float, iterations: int):
+def solve_discounted(grid: Grid, n_actions: int, discount: float, iterations: int) -> np.ndarray:
     """``[1, n_theta, n_speed]``: the stationary value of the discounted infinite-horizon task,
     ``V(s) = max_u [ r(s, u) + discount V(f(s, u)) ]``, by ``iterations`` jitted value iterations
     from ``V = 0`` (what an agent with that discount and bootstrapped truncations optimises)."""
     import jax
     import jax.numpy as jnp
 
-    theta, speed = jnp.meshgrid(jnp.asarray(grid.theta), jnp.asarray(grid.speed), indexing="ij")
-    torques = jnp.linspace(-MAX_TORQUE, MAX_TORQUE, n_actions)
-
-    def backup(v, _):
-        def one_torque(best, u):
-            r, th2, sp2 = dynamics(jnp, theta, speed, u)
-            return jnp.maximum(best, r + discount * grid.interp(v, th2, sp2)), None
-
-        return jax.lax.scan(one_torque, jnp.full_like(v, -jnp.inf), torques)[0], None
-
-    v = jax.jit(lambda v: jax.lax.scan(backup, v, None, length=iterations)[0])(jnp.zeros(theta.shape))
+    backup = bellman_backup(grid, n_actions, discount)
+    v = jax.jit(lambda v: jax.lax.fori_loop(0, iterations, lambda _, v: backup(v), v))(
+        jnp.zeros((grid.n_theta, grid.n_speed), jnp.float32))
     return np.asarray(v)[None]
 
 
@@ -167,17 +181,24 @@ def play(act, values_at_start, seeds: list[int], episodes: int) -> tuple[np.ndar
     return returns, predicted
 
 
-def stored_runs(task_dir: str) -> dict[str, dict[str, np.ndarray]]:
-    """``{algo: {step: returns [seeds]}}`` of the stored groups of seeds under ``task_dir``
-    (``run.py``'s ``evals.json``), seed ``i`` of the group first."""
+def stored_runs(task_dir: str) -> dict[str, dict]:
+    """``{algo: {"offsets": [n], "returns": {step: [n]}}}`` over every stored group of seeds under
+    ``task_dir`` (``run.py``'s ``evals.json``): each seed's place in its group (the episode set it
+    met: env seed 10,000 + t + offset) and its evaluation returns."""
     import glob
 
-    out = {}
+    out: dict[str, dict] = {}
     for path in sorted(glob.glob(os.path.join(task_dir, "*", "seeds-*", "evals.json"))):
         with open(path) as f:
             d = json.load(f)
         returns = np.asarray(d["returns"])  # [seeds, evaluations]
-        out[d["algo"]] = {str(s): returns[:, k] for k, s in enumerate(d["step"])}
+        run = out.setdefault(d["algo"], {"offsets": [], "returns": {}})
+        run["offsets"] += list(range(returns.shape[0]))
+        for k, step in enumerate(d["step"]):
+            run["returns"][str(step)] = np.concatenate([run["returns"].get(str(step), np.zeros(0)), returns[:, k]])
+    for algo, run in out.items():
+        if any(len(r) != len(run["offsets"]) for r in run["returns"].values()):
+            raise SystemExit(f"{task_dir}/{algo}: its groups do not share the same evaluation steps")
     return out
 
 
@@ -218,7 +239,7 @@ def main(argv=None) -> int:
                     help="with --compare: every stored final policy against the controller on this many episodes")
     ap.add_argument("--out", default=DEFAULT_OUT)
     args = ap.parse_args(argv)
-    sys.path.insert(0, _ROOT)
+    sys.path[:0] = [_ROOT, _HERE]  # dmlac_jax; spread.py beside this script
     from rliable import metrics
 
     from dmlac_jax.training.recorder import EVAL_SEED_BASE
@@ -239,11 +260,15 @@ def main(argv=None) -> int:
     v0 = ((lambda th, sp: np.asarray(grid.interp(values[0], th, sp))) if args.discount == 1.0
           else (lambda th, sp: np.full(th.shape, np.nan)))
     compare = stored_runs(args.compare) if args.compare else {}
+    for algo, run in compare.items():
+        if max(run["offsets"]) >= args.sets:
+            raise SystemExit(f"{algo}'s groups have {max(run['offsets']) + 1} seeds, more than --sets {args.sets}")
     summary = {"grid": [n_theta, n_speed], "actions": args.actions, "lookahead": args.lookahead,
                "discount": args.discount,
                "sets": args.sets, "episodes": args.episodes, "target": args.target,
                "solve_seconds": round(solve_seconds, 1), "evaluations": {},
-               "command": "python benchmarks/standard/pendulum_optimal.py " + " ".join(argv or sys.argv[1:])}
+               "command": shlex.join(["python", "benchmarks/standard/pendulum_optimal.py",
+                                      *(sys.argv[1:] if argv is None else argv)])}
     all_returns = []
     for step in (int(s) for s in args.steps.split(",")):
         returns, predicted = play(act, v0, [EVAL_SEED_BASE + step + i for i in range(args.sets)], args.episodes)
@@ -252,11 +277,12 @@ def main(argv=None) -> int:
         row = {"iqm": round(iqm, 2), "per_set_mean": returns.mean(axis=1).round(2).tolist(),
                "dp_value_iqm": (None if args.discount < 1 else
                                 round(float(metrics.aggregate_iqm(predicted.mean(axis=1)[:, None])), 2)),
-               "stored_iqm": {}, "stored_gap_per_set": {}}
-        for algo, runs in compare.items():
-            if str(step) in runs and len(runs[str(step)]) == args.sets:
-                row["stored_iqm"][algo] = round(float(metrics.aggregate_iqm(runs[str(step)][:, None])), 2)
-                row["stored_gap_per_set"][algo] = (returns.mean(axis=1) - runs[str(step)]).round(1).tolist()
+               "stored_iqm": {}, "stored_gap_per_seed": {}}
+        for algo, run in compare.items():
+            if str(step) in run["returns"]:
+                stored = run["returns"][str(step)]
+                row["stored_iqm"][algo] = round(float(metrics.aggregate_iqm(stored[:, None])), 2)
+                row["stored_gap_per_seed"][algo] = (returns.mean(axis=1)[run["offsets"]] - stored).round(1).tolist()
         summary["evaluations"][str(step)] = row
         beside = ", ".join(f"{a} {v:.1f}" for a, v in row["stored_iqm"].items())
         dp = "" if row["dp_value_iqm"] is None else f" (DP values {row['dp_value_iqm']:.1f})"
@@ -273,14 +299,15 @@ def main(argv=None) -> int:
             gaps = final_policy_gaps(args.compare, algo, act, args.final_episodes)
             q = np.percentile(gaps, [10, 25, 50, 75, 90, 99]).round(1).tolist()
             large = gaps > 20
+            share = round(float(gaps[large].sum() / gaps.sum()), 3) if gaps.sum() > 0 else None
             summary["final_policies"][algo] = {
                 "episodes_per_seed": args.final_episodes, "gap_per_seed": gaps.mean(axis=1).round(1).tolist(),
                 "gap_mean": round(float(gaps.mean()), 2), "gap_quantiles_10_25_50_75_90_99": q,
                 "share_of_episodes_gap_over_20": round(float(large.mean()), 3),
-                "share_of_gap_from_them": round(float(gaps[large].sum() / gaps.sum()), 3)}
+                "share_of_gap_from_them": share}
             print(f"{algo} final policies, {args.final_episodes} episodes per seed: the controller scores "
                   f"{gaps.mean():.1f} more per episode (quantiles 10-99%: {q}); {large.mean():.0%} of the "
-                  f"episodes are more than 20 behind and make {gaps[large].sum() / gaps.sum():.0%} of the gap")
+                  f"episodes are more than 20 behind" + (f" and make {share:.0%} of the gap" if share else ""))
     every = np.concatenate(all_returns, axis=None)
     summary["episode_mean"], summary["episode_std"] = round(float(every.mean()), 2), round(float(every.std()), 2)
     print(f"all {every.size} episodes: mean {every.mean():.1f} (sd {every.std():.1f}); the DP took {solve_seconds:.1f} s")

@@ -18,7 +18,7 @@ from dmlac_jax.replay import Transition
 from dmlac_jax.sweep import Sweep, describe_member
 from dmlac_jax.training.compile import compiler_options, matmul_precision
 from dmlac_jax.training.recorder import Recorder, nonfinite_env_message
-from dmlac_jax.training.sharding import fetch, seed_placement, seed_sharding
+from dmlac_jax.training.sharding import devices_of, fetch, seed_placement, seed_sharding
 from dmlac_jax.training.setup import (
     build_gym_env, check_eval_env, gym_env_seeds, init_learner, learner_keys, make_components, validate_env_spec)
 from dmlac_jax.training.state import EnvironmentFailed, TrainResult
@@ -141,7 +141,7 @@ def _train(config: Config, init: TrainResult | None, envs: list, checkpoint_dir:
                 pending, chunk_start, t_start = [], t + 1, time.perf_counter()
     return recorder.result(learners, compile_seconds, run_seconds, spec.action_low, spec.action_high,
                            steps_run=config.total_steps - t_done,
-                           devices=1 if sharding is None else sharding.mesh.size)
+                           devices=devices_of(sharding))
 
 
 def _checked(config: Config, t: int, seed: int, call, sweep: Sweep | None = None):

@@ -17,7 +17,7 @@ from dmlac_jax.training.compile import compiled_chunk_runner
 from dmlac_jax.training.recorder import Recorder, flatten_log
 from dmlac_jax.training.setup import (
     build_env, check_eval_env, init_loop_state, make_components, seed_keys, validate_env_spec)
-from dmlac_jax.training.sharding import fetch, seed_sharding
+from dmlac_jax.training.sharding import devices_of, fetch, seed_sharding
 from dmlac_jax.training.state import TrainResult
 
 
@@ -80,4 +80,4 @@ def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str |
                             lambda: fetch(new_states))
             states, t_done = new_states, t_done + n_valid
     return recorder.result(states.learner, compile_seconds, run_seconds, spec.action_low, spec.action_high,
-                           steps_run=t_done - t_resumed, devices=1 if sharding is None else sharding.mesh.size)
+                           steps_run=t_done - t_resumed, devices=devices_of(sharding))

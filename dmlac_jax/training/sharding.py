@@ -36,6 +36,11 @@ def sharding_over_seeds(n: int) -> NamedSharding | None:
     return NamedSharding(Mesh(np.asarray(jax.devices()[:n]), ("seeds",)), PartitionSpec("seeds"))
 
 
+def devices_of(sharding: NamedSharding | None) -> int:
+    """How many devices ``sharding`` (from :func:`seed_sharding`) spreads the seeds over: 1 for none."""
+    return 1 if sharding is None else sharding.mesh.size
+
+
 def replicated(sharding: NamedSharding | None) -> NamedSharding | None:
     """A scalar's sharding beside seed-sharded state: replicated over the same mesh."""
     return None if sharding is None else NamedSharding(sharding.mesh, PartitionSpec())
