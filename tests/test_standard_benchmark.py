@@ -290,17 +290,22 @@ def test_the_peers_run_the_presets_sac_settings_and_evaluation():
     from dmlac_jax.config import eval_env_id
     from dmlac_jax.training.recorder import EVAL_SEED_BASE
 
+    assert set(peer.SAC_SETTINGS) == {"pendulum-v1", "reacher-v5", "halfcheetah-v5"}
+    for task, s in peer.SAC_SETTINGS.items():
+        c = Config.preset(task, algo="sac")
+        assert (s["total_steps"], s["eval_every"], s["eval_episodes"]) == (c.total_steps, c.eval_every,
+                                                                           c.eval_episodes)
+        assert s["net_arch"] == c.policy_hidden == (c.embed_dim,) + c.sa_hidden and c.activation == "relu"
+        assert not c.embedding and c.num_critics == 2 and c.init_temperature == 1.0 and c.target_entropy is None
+        assert s["learning_rate"] == c.policy_lr == s.get("qf_learning_rate", s["learning_rate"]) == c.critic_lr
+        assert (s["learning_rate"] == c.alpha_lr) == (task not in peer.TEMPERATURE_RATE_DIFFERS)
+        assert (s["buffer_size"], s["learning_starts"], s["batch_size"], s["gradient_steps"]) == (
+            c.replay_capacity, c.learning_starts, c.batch_size, c.updates_per_step)
+        assert (s["tau"], s["gamma"], c.warmup) == (c.tau, c.discount, "uniform")
+        assert (c.effective_replay, c.n_step, c.effective_time_limit, c.effective_exploration) == (
+            "uniform", 1, "standard", "none")
+        assert c.grad_clip is None and s.get("layer_norm", False) == c.layer_norm and eval_env_id(c) == s["env_id"]
     c, s = Config.preset("pendulum-v1", algo="sac"), peer.SAC_SETTINGS["pendulum-v1"]
-    assert (s["total_steps"], s["eval_every"], s["eval_episodes"]) == (c.total_steps, c.eval_every, c.eval_episodes)
-    assert s["net_arch"] == c.policy_hidden == (c.embed_dim,) + c.sa_hidden and c.activation == "relu"
-    assert not c.embedding and c.num_critics == 2 and c.init_temperature == 1.0 and c.target_entropy is None
-    assert s["learning_rate"] == c.policy_lr == c.critic_lr == c.alpha_lr
-    assert (s["buffer_size"], s["learning_starts"], s["batch_size"], s["gradient_steps"]) == (
-        c.replay_capacity, c.learning_starts, c.batch_size, c.updates_per_step)
-    assert (s["tau"], s["gamma"], c.warmup) == (c.tau, c.discount, "uniform")
-    assert (c.effective_replay, c.n_step, c.effective_time_limit, c.effective_exploration) == (
-        "uniform", 1, "standard", "none")
-    assert c.grad_clip is None and not c.layer_norm and eval_env_id(c) == s["env_id"]
     assert peer.EVAL_SEED_BASE == EVAL_SEED_BASE
     assert set(peer_rejax.GYMNAX_IDS) <= set(peer.SAC_SETTINGS) and peer_sbx.ALGO != peer_rejax.ALGO
     assert peer.DEFAULT_GROUP == standard_run.make_parser().parse_args(["pendulum-v1"]).group

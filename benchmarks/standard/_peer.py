@@ -22,7 +22,18 @@ SAC_SETTINGS = {
     "pendulum-v1": dict(env_id="Pendulum-v1", total_steps=10_000, eval_every=1_000, eval_episodes=10,
                         net_arch=(128, 128), learning_rate=3e-4, buffer_size=10_000, learning_starts=256,
                         batch_size=128, tau=0.005, gamma=0.99, gradient_steps=5),
+    # sbx's one learning_rate also drives its temperature: 1e-3 here, where the preset's is 3e-4.
+    "reacher-v5": dict(env_id="Reacher-v5", total_steps=20_000, eval_every=1_000, eval_episodes=10,
+                       net_arch=(128, 128), learning_rate=1e-3, qf_learning_rate=1e-3, buffer_size=20_000,
+                       learning_starts=256, batch_size=256, tau=0.005, gamma=0.99, gradient_steps=1,
+                       layer_norm=False),
+    "halfcheetah-v5": dict(env_id="HalfCheetah-v5", total_steps=50_000, eval_every=1_000, eval_episodes=10,
+                           net_arch=(256, 256), learning_rate=3e-4, qf_learning_rate=3e-4, buffer_size=50_000,
+                           learning_starts=256, batch_size=256, tau=0.005, gamma=0.99, gradient_steps=1,
+                           layer_norm=True),
 }
+# Tasks whose preset trains the SAC temperature at another rate than sbx's one learning_rate.
+TEMPERATURE_RATE_DIFFERS = {"reacher-v5"}
 
 
 def evaluate(act, env_id: str, episodes: int, seed: int) -> float:

@@ -6,17 +6,22 @@ where ``report.py`` picks it up as the algorithm ``sbx-sac``.
 Usage (sbx lives in its own venv, ``.venv-sbx``: benchmarks/README.md)::
 
     .venv-sbx/bin/python benchmarks/standard/peer_sbx.py pendulum-v1 --seeds 10 --seed 100 --group 10
+    .venv-sbx/bin/python benchmarks/standard/peer_sbx.py reacher-v5 --seeds 10 --seed 100 --group 5
 
 Settings: this library's ``Config.preset(task, algo="sac")`` translated to sbx's arguments
-(``_peer.SAC_SETTINGS``, checked against the preset by ``tests/test_standard_benchmark.py``): policy and
-critics 128-128 ReLU, Adam 3e-4 for both and for the temperature (sbx's ``ent_coef="auto"``,
-initial 1, target entropy -dim A), two critics, B = 128, 5 updates per environment step,
-uniform random actions and no updates for the first 256 steps, replay 10,000, tau = 0.005,
-gamma = 0.99, a soft target update after every gradient step, Gymnasium's time limit (sbx
-bootstraps truncations, not terminations). What stays sbx's own: it clips the log-std to
-(-20, 2) where this library squashes it into (-5, 2); flax's default kernel initialisation
-(``lecun_normal``) where this library uses a fan-in variance scaling; its seeding of the env,
-numpy and its PRNG from the training seed.
+(``_peer.SAC_SETTINGS``, checked against the preset by ``tests/test_standard_benchmark.py``). For
+``pendulum-v1``: policy and critics 128-128 ReLU, Adam 3e-4 for both and for the temperature (sbx's
+``ent_coef="auto"``, initial 1, target entropy -dim A), two critics, B = 128, 5 updates per
+environment step, uniform random actions and no updates for the first 256 steps, replay 10,000,
+tau = 0.005, gamma = 0.99, a soft target update after every gradient step, Gymnasium's time limit
+(sbx bootstraps truncations, not terminations). ``reacher-v5``: 128-128, Adam 1e-3, B = 256, one
+update per step, replay 20,000; sbx trains its temperature at its actor's rate, 1e-3, where the
+preset's is 3e-4. ``halfcheetah-v5``: 256-256 with LayerNorm in the critics, Adam 3e-4, B = 256,
+one update per step, replay 50,000. What stays sbx's own: it clips the log-std to (-20, 2) where
+this library squashes it into (-5, 2); flax's default kernel initialisation (``lecun_normal``)
+where this library uses a fan-in variance scaling; its seeding of the env, numpy and its PRNG
+from the training seed. (Its critics' LayerNorm sits where this library's does, between each
+hidden layer's product and its activation.)
 
 Evaluation, as ``run.py``'s: every ``eval_every`` steps the deterministic policy plays 10 episodes
 of the Gymnasium env, the env of the seed with index ``i`` in its group (``--group``, as in
@@ -50,10 +55,11 @@ def train_seed(task: str, seed: int, index: int, s: dict) -> dict:
     from sbx import SAC
 
     env = gym.make(s["env_id"])
-    model = SAC("MlpPolicy", env, learning_rate=s["learning_rate"], buffer_size=s["buffer_size"],
-                learning_starts=s["learning_starts"], batch_size=s["batch_size"], tau=s["tau"], gamma=s["gamma"],
-                train_freq=1, gradient_steps=s["gradient_steps"], ent_coef="auto", target_entropy="auto",
-                policy_kwargs=dict(net_arch=list(s["net_arch"])), seed=seed, verbose=0)
+    model = SAC("MlpPolicy", env, learning_rate=s["learning_rate"], qf_learning_rate=s.get("qf_learning_rate"),
+                buffer_size=s["buffer_size"], learning_starts=s["learning_starts"], batch_size=s["batch_size"],
+                tau=s["tau"], gamma=s["gamma"], train_freq=1, gradient_steps=s["gradient_steps"], ent_coef="auto",
+                target_entropy="auto", seed=seed, verbose=0,
+                policy_kwargs=dict(net_arch=list(s["net_arch"]), layer_norm=s.get("layer_norm", False)))
     steps, returns, train_seconds = [], [], 0.0
     for t in range(s["eval_every"], s["total_steps"] + 1, s["eval_every"]):
         t0 = time.perf_counter()
