@@ -245,7 +245,7 @@ def test_the_optimal_controller_plays_the_protocols_start_states():
             starts.append(np.stack([np.cos(theta), np.sin(theta), speed], axis=1))
         return np.zeros_like(theta)
 
-    returns, _ = pendulum_optimal.play(record, lambda th, sp: np.zeros_like(th), [10_300, 10_301], 2)
+    returns, _ = pendulum_optimal.play(record, [10_300, 10_301], 2)
     assert returns.shape == (2, 2)
     for i, seed in enumerate([10_300, 10_301]):
         env = GymnasiumEnv("Pendulum-v1", seed=seed, time_limit="standard")
@@ -280,7 +280,7 @@ def test_the_optimal_controller_swings_up_from_rest_and_scores_its_dp_value():
     assert -450 < total[0] < -200 and total[0] == pytest.approx(predicted, rel=0.01)
     # In the real env, from the start states of an evaluation's episode set (env seed 10,500 then
     # its next reset): the returns are the DP's values at those states.
-    returns, dp = pendulum_optimal.play(act, lambda th, sp: np.asarray(grid.interp(values[0], th, sp)), [10_500], 2)
+    returns, dp = pendulum_optimal.play(act, [10_500], 2, lambda th, sp: np.asarray(grid.interp(values[0], th, sp)))
     assert returns.shape == dp.shape == (1, 2)
     np.testing.assert_allclose(returns, dp, rtol=0.05, atol=3.0)
 

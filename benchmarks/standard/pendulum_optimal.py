@@ -31,6 +31,7 @@ stored final policies (from their checkpoints) and the controller on the same ep
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import shlex
@@ -155,20 +156,22 @@ def controller(grid: Grid, values: np.ndarray, n_lookahead: int, discount: float
     return lambda t, theta, speed: np.asarray(act(t, jnp.asarray(theta, jnp.float32), jnp.asarray(speed, jnp.float32)))
 
 
-def play(act, values_at_start, seeds: list[int], episodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(returns [sets, episodes], dp_values [sets, episodes])``: the controller on the real
-    Gymnasium env, env ``i`` seeded ``seeds[i]`` at its first reset (as the protocol's
-    evaluation), the envs in lockstep; and the DP's ``V_0`` at every episode's start state."""
+def play(act, seeds: list[int], episodes: int, values_at_start=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(returns [sets, episodes], dp_values [sets, episodes] or None)``: the controller on the
+    real Gymnasium env, env ``i`` seeded ``seeds[i]`` at its first reset (as the protocol's
+    evaluation), the envs in lockstep; and ``values_at_start(theta, speed)`` (the DP's ``V_0``)
+    at every episode's start state, where given."""
     import gymnasium as gym
 
     envs = [gym.make("Pendulum-v1") for _ in seeds]
     returns = np.zeros((len(seeds), episodes))
-    predicted = np.zeros((len(seeds), episodes))
+    predicted = None if values_at_start is None else np.zeros((len(seeds), episodes))
     for e in range(episodes):
         for i, env in enumerate(envs):
             env.reset(seed=seeds[i]) if e == 0 else env.reset()
         state = np.array([env.unwrapped.state for env in envs], np.float64)
-        predicted[:, e] = values_at_start(state[:, 0], state[:, 1])
+        if predicted is not None:
+            predicted[:, e] = values_at_start(state[:, 0], state[:, 1])
         for t in range(EPISODE):
             u = act(t, state[:, 0], state[:, 1])
             for i, env in enumerate(envs):
@@ -181,32 +184,33 @@ def play(act, values_at_start, seeds: list[int], episodes: int) -> tuple[np.ndar
     return returns, predicted
 
 
+def _sibling(name: str):
+    """The script ``name``.py beside this one, loaded by path under its own name
+    (``benchmarks/standard`` is no package, and ``benchmarks/thesis`` has scripts of the same names)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"standard_{name}", os.path.join(_HERE, f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def stored_runs(task_dir: str) -> dict[str, dict]:
     """``{algo: {"offsets": [n], "returns": {step: [n]}}}`` over every stored group of seeds under
-    ``task_dir`` (``run.py``'s ``evals.json``): each seed's place in its group (the episode set it
+    ``task_dir`` (read by ``report.load_task``): each seed's place in its group (the episode set it
     met: env seed 10,000 + t + offset) and its evaluation returns."""
-    import glob
-
-    out: dict[str, dict] = {}
-    for path in sorted(glob.glob(os.path.join(task_dir, "*", "seeds-*", "evals.json"))):
-        with open(path) as f:
-            d = json.load(f)
-        returns = np.asarray(d["returns"])  # [seeds, evaluations]
-        run = out.setdefault(d["algo"], {"offsets": [], "returns": {}})
-        run["offsets"] += list(range(returns.shape[0]))
-        for k, step in enumerate(d["step"]):
-            run["returns"][str(step)] = np.concatenate([run["returns"].get(str(step), np.zeros(0)), returns[:, k]])
-    for algo, run in out.items():
-        if any(len(r) != len(run["offsets"]) for r in run["returns"].values()):
-            raise SystemExit(f"{task_dir}/{algo}: its groups do not share the same evaluation steps")
+    out = {}
+    for algo, run in _sibling("report").load_task(task_dir).items():
+        place = {seed: i for group in run["groups"] for i, seed in enumerate(group["seeds"])}
+        out[algo] = {"offsets": [place[seed] for seed in run["seeds"]],
+                     "returns": {str(step): run["returns"][:, k] for k, step in enumerate(run["step"])}}
     return out
 
 
 def final_policy_gaps(task_dir: str, algo: str, act, episodes: int) -> np.ndarray:
     """``[seeds, episodes]``: the controller's return minus each stored final policy's of ``algo``
     on the same episodes (seed ``i``'s policy and the controller both on env seed 900,000 + i)."""
-    import spread  # benchmarks/standard
-
+    spread = _sibling("spread")
     from dmlac_jax.config import eval_env_id
     from dmlac_jax.evaluation import episode_returns
 
@@ -215,8 +219,7 @@ def final_policy_gaps(task_dir: str, algo: str, act, episodes: int) -> np.ndarra
         n = r.config.num_seeds
         learned = episode_returns(r.config, r.agent, r.obs_dim, r.action_low, eval_env_id(r.config), episodes,
                                   seed=spread.SPREAD_SEED)
-        best, _ = play(act, lambda th, sp: np.full(th.shape, np.nan), [spread.SPREAD_SEED + i for i in range(n)],
-                       episodes)
+        best, _ = play(act, [spread.SPREAD_SEED + i for i in range(n)], episodes)
         gaps.append(best - learned)
     return np.concatenate(gaps)
 
@@ -239,7 +242,7 @@ def main(argv=None) -> int:
                     help="with --compare: every stored final policy against the controller on this many episodes")
     ap.add_argument("--out", default=DEFAULT_OUT)
     args = ap.parse_args(argv)
-    sys.path[:0] = [_ROOT, _HERE]  # dmlac_jax; spread.py beside this script
+    sys.path.insert(0, _ROOT)
     from rliable import metrics
 
     from dmlac_jax.training.recorder import EVAL_SEED_BASE
@@ -257,8 +260,7 @@ def main(argv=None) -> int:
     solve_seconds = time.perf_counter() - start
     act = controller(grid, values, args.lookahead, args.discount)
     # The DP's V_0 estimates the optimal return only for the undiscounted 200-step task.
-    v0 = ((lambda th, sp: np.asarray(grid.interp(values[0], th, sp))) if args.discount == 1.0
-          else (lambda th, sp: np.full(th.shape, np.nan)))
+    v0 = (lambda th, sp: np.asarray(grid.interp(values[0], th, sp))) if args.discount == 1.0 else None
     compare = stored_runs(args.compare) if args.compare else {}
     for algo, run in compare.items():
         if max(run["offsets"]) >= args.sets:
@@ -271,11 +273,11 @@ def main(argv=None) -> int:
                                       *(sys.argv[1:] if argv is None else argv)])}
     all_returns = []
     for step in (int(s) for s in args.steps.split(",")):
-        returns, predicted = play(act, v0, [EVAL_SEED_BASE + step + i for i in range(args.sets)], args.episodes)
+        returns, predicted = play(act, [EVAL_SEED_BASE + step + i for i in range(args.sets)], args.episodes, v0)
         all_returns.append(returns)
         iqm = float(metrics.aggregate_iqm(returns.mean(axis=1)[:, None]))
         row = {"iqm": round(iqm, 2), "per_set_mean": returns.mean(axis=1).round(2).tolist(),
-               "dp_value_iqm": (None if args.discount < 1 else
+               "dp_value_iqm": (None if predicted is None else
                                 round(float(metrics.aggregate_iqm(predicted.mean(axis=1)[:, None])), 2)),
                "stored_iqm": {}, "stored_gap_per_seed": {}}
         for algo, run in compare.items():
@@ -291,8 +293,6 @@ def main(argv=None) -> int:
               flush=True)
     if args.final_episodes and args.compare:
         summary["final_policies"] = {}
-        import glob
-
         for algo in compare:
             if not glob.glob(os.path.join(args.compare, algo, "seeds-*", "checkpoint")):
                 continue  # a peer's groups: no checkpoint of this library to replay
