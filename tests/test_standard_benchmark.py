@@ -25,7 +25,7 @@ def _load(name):  # by path, under its own name: benchmarks/thesis has scripts o
 
 
 report, standard_run, spread = _load("report"), _load("run"), _load("spread")
-pendulum_optimal = _load("pendulum_optimal")
+pendulum_optimal, ablations = _load("pendulum_optimal"), _load("ablations")
 peer, peer_sbx, peer_rejax = _load("_peer"), _load("peer_sbx"), _load("peer_rejax")
 
 
@@ -261,6 +261,40 @@ def test_the_optimal_controller_lines_up_stored_groups_by_their_seeds_place(tmp_
     assert runs["mbac"]["offsets"] == [0, 1, 2, 3, 4] * 2
     np.testing.assert_array_equal(runs["mbac"]["returns"]["2000"],
                                   np.concatenate([np.arange(1.0, 10, 2) + 100, np.arange(1.0, 10, 2) + 105]))
+
+
+def test_ablations_compare_a_variant_with_the_preset_on_its_seeds_and_the_controller_on_their_sets(tmp_path):
+    """The preset's group of 10 cut to the variant's 5 seeds (same places, so the same episode
+    sets); IQMs as scipy's trimmed mean; P(variant > preset) by hand; the gap to the controller's
+    IQM over sets 0-4; a variant whose seeds sit elsewhere in their groups is refused."""
+    rng = np.random.default_rng(1)
+    preset = rng.normal([-600, -160], 20, size=(10, 2))
+    variant = rng.normal([-500, -150], 20, size=(5, 2))
+    _fake_group(tmp_path / "standard", "mbac", list(range(100, 110)), preset.tolist())
+    _fake_group(tmp_path / "abl" / "u10", "mbac", list(range(100, 105)), variant.tolist())
+    rows = ablations.load_rows("pendulum-v1", ["u10"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
+    assert rows["preset"]["seeds"] == list(range(100, 105))
+    np.testing.assert_array_equal(rows["preset"]["returns"], preset[:5])
+    ceiling = {"evaluations": {str(s): {"per_set_mean": list(np.arange(10.0) - off)} for s, off in
+                               ((1000, 400), (2000, 140))}}
+    out = ablations.compare(rows, reps=100, ceiling=ceiling, task="pendulum-v1")
+    for name, x in (("preset", preset[:5]), ("u10", variant)):
+        np.testing.assert_allclose(out["rows"][name]["iqm"], stats.trim_mean(x, 0.25, axis=0), rtol=1e-9)
+    controller = stats.trim_mean(np.arange(5.0)[:, None] - np.array([400, 140]), 0.25, axis=0)
+    np.testing.assert_allclose(out["ceiling_iqm"], controller)
+    np.testing.assert_allclose(out["rows"]["u10"]["gap_to_ceiling"], controller - out["rows"]["u10"]["iqm"])
+    for k in range(2):
+        by_hand = np.mean(variant[:, k, None] > preset[None, :5, k])
+        assert out["rows"]["u10"]["probability_of_improvement_over_preset"][k][0] == pytest.approx(by_hand)
+    assert out["rows"]["u10"]["target_met"] is False  # -500 at 1,000 is fine, but the IQM at 2,000 is not >= -155
+    table = ablations.markdown(out)
+    assert "| controller |" in table and "| u10 |" in table and "P(variant > preset)" in table
+    _fake_group(tmp_path / "abl" / "moved", "mbac", list(range(99, 104)), variant.tolist())
+    with pytest.raises(SystemExit, match="variants ran different training seeds"):
+        ablations.load_rows("pendulum-v1", ["u10", "moved"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
+    _fake_group(tmp_path / "standard2", "mbac", list(range(95, 105)), preset.tolist())
+    with pytest.raises(SystemExit, match=r"seeds \[100, 101, 102, 103, 104\] hold other places"):
+        ablations.load_rows("pendulum-v1", ["u10"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard2"))
 
 
 def test_the_optimal_controller_swings_up_from_rest_and_scores_its_dp_value():

@@ -44,6 +44,9 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 _ROOT = os.path.dirname(os.path.dirname(_HERE))
 DEFAULT_OUT = os.path.join(_ROOT, "docs", "standard", "pendulum-v1", "optimal.json")
 
+sys.path.insert(0, _HERE)
+from _siblings import load as sibling  # noqa: E402
+
 MAX_SPEED, MAX_TORQUE, DT, G, EPISODE = 8.0, 2.0, 0.05, 10.0, 200
 
 
@@ -184,23 +187,12 @@ def play(act, seeds: list[int], episodes: int, values_at_start=None) -> tuple[np
     return returns, predicted
 
 
-def _sibling(name: str):
-    """The script ``name``.py beside this one, loaded by path under its own name
-    (``benchmarks/standard`` is no package, and ``benchmarks/thesis`` has scripts of the same names)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(f"standard_{name}", os.path.join(_HERE, f"{name}.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def stored_runs(task_dir: str) -> dict[str, dict]:
     """``{algo: {"offsets": [n], "returns": {step: [n]}}}`` over every stored group of seeds under
     ``task_dir`` (read by ``report.load_task``): each seed's place in its group (the episode set it
     met: env seed 10,000 + t + offset) and its evaluation returns."""
     out = {}
-    for algo, run in _sibling("report").load_task(task_dir).items():
+    for algo, run in sibling("report").load_task(task_dir).items():
         place = {seed: i for group in run["groups"] for i, seed in enumerate(group["seeds"])}
         out[algo] = {"offsets": [place[seed] for seed in run["seeds"]],
                      "returns": {str(step): run["returns"][:, k] for k, step in enumerate(run["step"])}}
@@ -210,7 +202,7 @@ def stored_runs(task_dir: str) -> dict[str, dict]:
 def final_policy_gaps(task_dir: str, algo: str, act, episodes: int) -> np.ndarray:
     """``[seeds, episodes]``: the controller's return minus each stored final policy's of ``algo``
     on the same episodes (seed ``i``'s policy and the controller both on env seed 900,000 + i)."""
-    spread = _sibling("spread")
+    spread = sibling("spread")
     from dmlac_jax.config import eval_env_id
     from dmlac_jax.evaluation import episode_returns
 

@@ -1,0 +1,194 @@
+#!/usr/bin/env python
+"""One task's ablations against its preset run, on the same training seeds and evaluation episodes.
+
+Usage::
+
+    python benchmarks/standard/ablations.py pendulum-v1 --variants pendulum-v1-u10,pendulum-v1-h1 \
+        [--algo mbac] [--ablations docs/ablations] [--baseline docs/standard] \
+        [--ceiling docs/standard/pendulum-v1/optimal.json] [--reps 2000] [--json out.json]
+
+A variant is a directory ``<ablations>/<variant>/<task>/<algo>/seeds-*/evals.json`` written by
+``run.py --out-root`` (each ``evals.json`` holds its group's configuration and command). The
+preset's stored run (``<baseline>/<task>/<algo>``) is cut down to the variant's training seeds;
+a seed must hold the same place in its group in both (seed ``i`` of a group meets env seed
+10,000 + t + i at step t), so every row met the same evaluation episodes. For each row, with
+rliable: the IQM over seeds and its stratified-bootstrap 95% CI at every evaluation, the task's
+target checked on the row's own curves (``report.TARGETS``; on fewer seeds than the protocol's
+it says how the curves compare, it is no verdict), the probability that the variant improves on
+the preset per evaluation, and the wall time and updates/s of its groups. With ``--ceiling``
+(``pendulum_optimal.py``'s output), the near-optimal controller's IQM over the same episode sets
+and each row's mean gap to it from 3,000 steps on. Prints Markdown tables and writes ``--json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+
+import numpy as np
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+_ROOT = os.path.dirname(os.path.dirname(_HERE))
+sys.path.insert(0, _HERE)
+from _siblings import load as sibling  # noqa: E402
+
+PRESET = "preset"
+
+
+def seed_places(run: dict) -> dict[int, int]:
+    """``{training seed: its place in its group}`` of a ``report.load_task`` run."""
+    return {seed: i for group in run["groups"] for i, seed in enumerate(group["seeds"])}
+
+
+def load_rows(task: str, variants: list[str], algo: str, ablations: str, baseline: str) -> dict[str, dict]:
+    """``{PRESET: run, variant: run, ...}``, every run a ``report.load_task`` entry on the seeds
+    the variants ran (all the same), the preset's cut down to them."""
+    report = sibling("report")
+    rows = {}
+    for name in variants:
+        runs = report.load_task(os.path.join(ablations, name, task))
+        if algo not in runs:
+            raise SystemExit(f"{os.path.join(ablations, name, task)} holds no {algo!r} run "
+                             f"(it has {sorted(runs) or 'none'})")
+        rows[name] = runs[algo]
+    seeds = {tuple(r["seeds"]) for r in rows.values()}
+    if len(seeds) != 1:
+        raise SystemExit(f"the variants ran different training seeds: {sorted(seeds)}")
+    seeds = list(next(iter(seeds)))
+    preset = report.load_task(os.path.join(baseline, task)).get(algo)
+    if preset is None:
+        raise SystemExit(f"{os.path.join(baseline, task)} holds no {algo!r} run to compare with")
+    missing = sorted(set(seeds) - set(preset["seeds"]))
+    if missing:
+        raise SystemExit(f"the preset run lacks the variants' training seeds {missing}")
+    keep = [preset["seeds"].index(s) for s in seeds]
+    groups = [g for g in preset["groups"] if set(seeds) & set(g["seeds"])]
+    preset = {**preset, "seeds": seeds, "returns": preset["returns"][keep], "groups": groups}
+    places = seed_places(preset)
+    for name, run in rows.items():
+        if run["step"] != preset["step"]:
+            raise SystemExit(f"{name} evaluated at steps {run['step']}, the preset at {preset['step']}")
+        theirs = seed_places(run)
+        moved = [s for s in seeds if theirs[s] != places[s]]
+        if moved:
+            raise SystemExit(f"{name}: seeds {moved} hold other places in their groups than in the "
+                             f"preset's, so they met other evaluation episodes")
+    return {PRESET: preset, **rows}
+
+
+def ceiling_rows(ceiling: dict, places: list[int], steps: list[int]) -> dict:
+    """The controller's IQM over the episode sets ``places`` at every step, and its per-set means
+    ``[len(places), len(steps)]``."""
+    from rliable import metrics
+
+    per_set = np.array([[ceiling["evaluations"][str(s)]["per_set_mean"][p] for s in steps] for p in places])
+    iqm = [float(metrics.aggregate_iqm(per_set[:, k][:, None])) for k in range(len(steps))]
+    return {"iqm": iqm, "per_set": per_set}
+
+
+def compare(rows: dict[str, dict], reps: int, ceiling: dict | None, task: str, seed: int = 0) -> dict:
+    """The statistics of every row (see the module docstring)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    report = sibling("report")
+    stats = report.statistics(rows, reps, seed)
+    steps = rows[PRESET]["step"]
+    out = {"step": steps, "seeds": rows[PRESET]["seeds"], "rows": {}}
+    np.random.seed(seed)
+    places = [seed_places(rows[PRESET])[s] for s in rows[PRESET]["seeds"]]
+    cap = ceiling_rows(ceiling, places, steps) if ceiling else None
+    late = np.asarray(steps) >= 3000
+    for name, run in rows.items():
+        row = {"iqm": stats["iqm"][name], "iqm_ci": stats["iqm_ci"][name], "min": stats["min"][name],
+               "wall_seconds": sum(g["wall_seconds"] for g in run["groups"]),
+               "updates_per_second": [g["updates_per_second"] for g in run["groups"]],
+               "commands": run["commands"]}
+        if task in report.TARGETS:
+            row["target_met"], row["target"] = report.TARGETS[task][1](steps, run["returns"], np.asarray(row["iqm"]))
+        if name != PRESET:
+            poi = []
+            for k in range(len(steps)):
+                pair = {"p": (run["returns"][:, None, k], rows[PRESET]["returns"][:, None, k])}
+                p, ci = rly.get_interval_estimates(pair, metrics.probability_of_improvement, reps=reps)
+                poi.append([float(p["p"]), *map(float, np.ravel(ci["p"]))])
+            row["probability_of_improvement_over_preset"] = poi
+        if cap is not None:
+            gap = np.asarray(cap["iqm"]) - np.asarray(row["iqm"])
+            row["gap_to_ceiling"] = gap.tolist()
+            row["mean_gap_to_ceiling_from_3000"] = float(gap[late].mean()) if late.any() else None
+        out["rows"][name] = row
+    if cap is not None:
+        out["ceiling_iqm"] = cap["iqm"]
+    return out
+
+
+def _number(x: float, scale: float) -> str:
+    """``x`` to whole units on a task whose returns reach hundreds, to tenths below."""
+    return f"{x:.0f}" if scale >= 100 else f"{x:.1f}"
+
+
+def markdown(summary: dict) -> str:
+    steps = summary["step"]
+    scale = max(abs(v) for r in summary["rows"].values() for v in r["iqm"])
+    ceiling = "ceiling_iqm" in summary
+    lines = ["| variant | " + " | ".join(f"{s:,}" for s in steps)
+             + (" | mean gap to the controller from 3,000" if ceiling else "") + " | wall time | updates/s per seed |",
+             "|" + "---|" * (len(steps) + 3 + ceiling)]
+    if ceiling:
+        lines.append("| controller | " + " | ".join(f"{v:.1f}" for v in summary["ceiling_iqm"]) + " | 0 | | |")
+    for name, row in summary["rows"].items():
+        cells = [f"{_number(m, scale)} [{_number(lo, scale)}, {_number(hi, scale)}]"
+                 for m, (lo, hi) in zip(row["iqm"], row["iqm_ci"])]
+        gap = row.get("mean_gap_to_ceiling_from_3000")
+        ups = ", ".join(f"{u:.1f}" for u in row["updates_per_second"] if u)
+        lines.append(f"| {name} | " + " | ".join(cells) + (f" | {'-' if gap is None else f'{gap:.1f}'}" if ceiling else "")
+                     + f" | {row['wall_seconds'] / 60:.1f} min | {ups} |")
+    poi = [(n, r["probability_of_improvement_over_preset"]) for n, r in summary["rows"].items()
+           if "probability_of_improvement_over_preset" in r]
+    lines += ["", "P(variant > preset) per evaluation [95% CI]:", "",
+              "| variant | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 1)]
+    for name, per_k in poi:
+        lines.append(f"| {name} | " + " | ".join(f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in per_k) + " |")
+    targets = [(n, r) for n, r in summary["rows"].items() if "target" in r]
+    if targets:
+        lines += ["", "| variant | the target's check on these seeds |", "|---|---|"]
+        lines += [f"| {n} | {'met' if r['target_met'] else 'missed'}: {r['target']} |" for n, r in targets]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("task")
+    p.add_argument("--variants", required=True, help="comma-separated directories under --ablations")
+    p.add_argument("--algo", default="mbac")
+    p.add_argument("--ablations", default=os.path.join(_ROOT, "docs", "ablations"))
+    p.add_argument("--baseline", default=os.path.join(_ROOT, "docs", "standard"))
+    p.add_argument("--ceiling", default=None, help="pendulum_optimal.py's json: the controller beside")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    variants = [v for v in args.variants.split(",") if v]
+    if not variants:
+        raise SystemExit("--variants names no directory")
+    rows = load_rows(args.task, variants, args.algo, args.ablations, args.baseline)
+    ceiling = None
+    if args.ceiling:
+        with open(args.ceiling) as f:
+            ceiling = json.load(f)
+    summary = compare(rows, args.reps, ceiling, args.task)
+    summary["command"] = shlex.join(["python", "benchmarks/standard/ablations.py",
+                                     *(sys.argv[1:] if argv is None else argv)])
+    print(markdown(summary))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(summary, f, indent=1)
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
