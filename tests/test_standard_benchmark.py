@@ -25,7 +25,7 @@ def _load(name):  # by path, under its own name: benchmarks/thesis has scripts o
 
 
 report, standard_run, spread = _load("report"), _load("run"), _load("spread")
-pendulum_optimal, ablations = _load("pendulum_optimal"), _load("ablations")
+pendulum_optimal, ablations, pendulum_gap = _load("pendulum_optimal"), _load("ablations"), _load("pendulum_gap")
 peer, peer_sbx, peer_rejax = _load("_peer"), _load("peer_sbx"), _load("peer_rejax")
 
 
@@ -317,6 +317,74 @@ def test_the_optimal_controller_swings_up_from_rest_and_scores_its_dp_value():
     returns, dp = pendulum_optimal.play(act, [10_500], 2, lambda th, sp: np.asarray(grid.interp(values[0], th, sp)))
     assert returns.shape == dp.shape == (1, 2)
     np.testing.assert_allclose(returns, dp, rtol=0.05, atol=3.0)
+
+
+@pytest.fixture(scope="module")
+def coarse_dp():
+    grid = pendulum_optimal.Grid(120, 81)
+    return grid, pendulum_optimal.solve(grid, 21)
+
+
+def test_the_gaps_advantage_loss_is_the_best_q_minus_the_policys_and_zero_for_the_controller(coarse_dp):
+    """``loss = max_u Q_t(s, u) - Q_t(s, pi(s))`` over 401 torques, Q from numpy: the dynamics
+    and the grid's interpolation of V_{t+1}; non-negative, zero at its own best torque."""
+    grid, values = coarse_dp
+    loss = pendulum_gap.advantage_loss(grid, values)
+    rng = np.random.default_rng(3)
+    theta, speed, u = rng.uniform(-np.pi, np.pi, 6), rng.uniform(-8, 8, 6), rng.uniform(-2, 2, 6)
+    t = 150
+    lost, best = loss(t, theta, speed, u)
+    torques = np.linspace(-2, 2, 401)
+
+    def q(us):
+        r, th2, sp2 = pendulum_optimal.dynamics(np, theta[:, None], speed[:, None], us)
+        return r + np.asarray(grid.interp(values[t + 1], th2, sp2))
+
+    q_all = q(np.broadcast_to(torques, (6, 401)))
+    np.testing.assert_allclose(lost, q_all.max(axis=1) - q(u[:, None])[:, 0], rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(best, torques[q_all.argmax(axis=1)])
+    assert np.all(lost >= -1e-5)
+    np.testing.assert_allclose(loss(t, theta, speed, best)[0], 0.0, atol=1e-5)
+
+
+def test_the_gap_scores_each_step_at_the_state_the_env_was_in(coarse_dp):
+    """Along a played episode ``max_u Q_t(s_t, u) - loss_t = Q_t(s_t, u_t) = r_t + V_{t+1}(s_{t+1})``
+    with the env's own reward and next state: the recorded states, torques and losses line up."""
+    grid, values = coarse_dp
+    loss = pendulum_gap.advantage_loss(grid, values)
+    scored = pendulum_gap.play_scored(lambda obs: 0.7 * np.ones(len(obs)), loss, [123, 456], 1)
+    assert scored["loss"].shape == (2, 1, 200) and scored["returns"].shape == (2, 1)
+    th, sp, u = scored["theta"][:, 0], scored["speed"][:, 0], scored["u"][:, 0]
+    np.testing.assert_allclose(u, 0.7)
+    r, th2, sp2 = pendulum_optimal.dynamics(np, th, sp, u)  # the env's step, checked against Gymnasium's
+    np.testing.assert_allclose(r.sum(axis=1), scored["returns"][:, 0], rtol=1e-5)
+    np.testing.assert_allclose(pendulum_optimal.angle_normalize(th2[:, :-1] - th[:, 1:]), 0.0, atol=1e-5)
+    np.testing.assert_allclose(sp2[:, :-1], sp[:, 1:], atol=1e-5)
+    for t in (0, 57, 198):
+        best_q = r[:, t] + np.asarray(grid.interp(values[t + 1], th2[:, t], sp2[:, t])) + scored["loss"][:, 0, t]
+        lost, best = loss(t, th[:, t], sp[:, t], scored["best_u"][:, 0, t])
+        np.testing.assert_allclose(lost, 0.0, atol=1e-5)  # best_u is the argmax at that very state
+        r_best, th_b, sp_b = pendulum_optimal.dynamics(np, th[:, t], sp[:, t], best)
+        np.testing.assert_allclose(best_q, r_best + np.asarray(grid.interp(values[t + 1], th_b, sp_b)), atol=1e-3)
+
+
+def test_the_gap_breakdown_and_the_critics_verdict_by_hand():
+    """Two episodes of two steps: the upright / swinging / against split and the worst episode's
+    share by hand; a critic that agrees with the controller is right at every picked step."""
+    scored = {"theta": np.array([[[0.1, 2.0]], [[3.0, 0.2]]]), "speed": np.zeros((2, 1, 2)),
+              "u": np.array([[[0.5, -1.0]], [[2.0, 1.0]]]), "best_u": np.array([[[1.0, 2.0]], [[-2.0, 0.3]]]),
+              "loss": np.array([[[0.5, 3.0]], [[1.0, 0.01]]]), "returns": np.array([[-100.0], [-200.0]])}
+    b = pendulum_gap.breakdown(scored)
+    assert b["loss_per_episode"] == pytest.approx((3.5 + 1.01) / 2)
+    assert b["loss_upright"] == pytest.approx((0.5 + 0.01) / 2) and b["loss_swinging"] == pytest.approx(4.0 / 2)
+    assert b["loss_swinging_against"] == pytest.approx(4.0 / 2)  # both swinging steps push the wrong way
+    assert b["share_of_loss_in_worst_5pct_episodes"] == pytest.approx(3.5 / 4.51)
+    assert b["loss_first_20_steps"] == pytest.approx(b["loss_per_episode"])  # two-step episodes
+    # The picked steps: seed 0's second (controller +2, policy -1) and seed 1's first (-2 against 2).
+    agree = pendulum_gap.critic_ranking(lambda i, obs, u: u if i == 0 else -u, scored)
+    assert agree == {"steps": 2, "prefers_controller": 2, "loss": 4.0, "loss_prefers_controller": 4.0}
+    disagree = pendulum_gap.critic_ranking(lambda i, obs, u: -u if i == 0 else u, scored)
+    assert disagree["prefers_controller"] == 0 and disagree["loss_prefers_controller"] == 0.0
 
 
 def test_the_peers_run_the_presets_sac_settings_and_evaluation():
