@@ -32,7 +32,8 @@ import numpy as np
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 _ROOT = os.path.dirname(os.path.dirname(_HERE))
-sys.path.insert(0, _HERE)
+sys.path[:0] = [_HERE, os.path.dirname(_HERE)]  # this folder's scripts and benchmarks/_common.py
+import _common  # noqa: E402
 from _siblings import load as sibling  # noqa: E402
 
 PRESET = "preset"
@@ -184,9 +185,7 @@ def main(argv: list[str] | None = None) -> int:
                                      *(sys.argv[1:] if argv is None else argv)])
     print(markdown(summary))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(summary, f, indent=1)
-        print(f"wrote {args.json}")
+        _common.write_json(args.json, summary)
     return 0
 
 

@@ -27,7 +27,6 @@ policy's? Prints a paragraph per algorithm and writes ``--out``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shlex
 import sys
@@ -36,7 +35,8 @@ import numpy as np
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 _ROOT = os.path.dirname(os.path.dirname(_HERE))
-sys.path.insert(0, _HERE)
+sys.path[:0] = [_HERE, os.path.dirname(_HERE)]  # this folder's scripts and benchmarks/_common.py
+import _common  # noqa: E402
 from _siblings import load as sibling  # noqa: E402
 
 UPRIGHT = 0.3  # |theta| below which a step counts as balancing
@@ -221,10 +221,7 @@ def main(argv=None) -> int:
             line += (f"; at {c['steps']} wrong-way steps losing over {LOSS_FLOOR} the critics rate the "
                      f"controller's torque higher at {c['critic_prefers_controller']:.0%}")
         print(line, flush=True)
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(summary, f, indent=1)
-    print(f"wrote {args.out}")
+    _common.write_json(args.out, summary)
     return 0
 
 

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import os
 import shlex
 import sys
@@ -44,7 +43,8 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 _ROOT = os.path.dirname(os.path.dirname(_HERE))
 DEFAULT_OUT = os.path.join(_ROOT, "docs", "standard", "pendulum-v1", "optimal.json")
 
-sys.path.insert(0, _HERE)
+sys.path[:0] = [_HERE, os.path.dirname(_HERE)]  # this folder's scripts and benchmarks/_common.py
+import _common  # noqa: E402
 from _siblings import load as sibling  # noqa: E402
 
 MAX_SPEED, MAX_TORQUE, DT, G, EPISODE = 8.0, 2.0, 0.05, 10.0, 200
@@ -303,10 +303,7 @@ def main(argv=None) -> int:
     every = np.concatenate(all_returns, axis=None)
     summary["episode_mean"], summary["episode_std"] = round(float(every.mean()), 2), round(float(every.std()), 2)
     print(f"all {every.size} episodes: mean {every.mean():.1f} (sd {every.std():.1f}); the DP took {solve_seconds:.1f} s")
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(summary, f, indent=1)
-    print(f"wrote {args.out}")
+    _common.write_json(args.out, summary)
     return 0
 
 
