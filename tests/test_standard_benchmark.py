@@ -382,9 +382,15 @@ def test_the_gap_breakdown_and_the_critics_verdict_by_hand():
     assert b["loss_first_20_steps"] == pytest.approx(b["loss_per_episode"])  # two-step episodes
     # The picked steps: seed 0's second (controller +2, policy -1) and seed 1's first (-2 against 2).
     agree = pendulum_gap.critic_ranking(lambda i, obs, u: u if i == 0 else -u, scored)
-    assert agree == {"steps": 2, "prefers_controller": 2, "loss": 4.0, "loss_prefers_controller": 4.0}
-    disagree = pendulum_gap.critic_ranking(lambda i, obs, u: -u if i == 0 else u, scored)
-    assert disagree["prefers_controller"] == 0 and disagree["loss_prefers_controller"] == 0.0
+    np.testing.assert_array_equal(agree["loss"], [3.0, 1.0])
+    np.testing.assert_array_equal(agree["prefers_controller"], [True, True])
+    np.testing.assert_array_equal(agree["margin"], [-1.0 - 2.0, -2.0 - 2.0])  # own value minus the controller's
+    summary = pendulum_gap.critic_summary(agree, episodes=2)
+    assert summary["steps"] == 2 and summary["critic_prefers_controller"] == 1.0
+    assert summary["loss_of_those_steps"] == summary["loss_where_critic_prefers_controller"] == 2.0
+    assert summary["median_loss"] == 2.0 and summary["median_abs_critic_margin"] == 3.5
+    disagree = pendulum_gap.critic_summary(pendulum_gap.critic_ranking(lambda i, obs, u: -u if i == 0 else u, scored), 2)
+    assert disagree["critic_prefers_controller"] == 0.0 and disagree["loss_where_critic_prefers_controller"] == 0.0
 
 
 def test_the_peers_run_the_presets_sac_settings_and_evaluation():

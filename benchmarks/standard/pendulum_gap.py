@@ -121,27 +121,39 @@ def breakdown(scored: dict[str, np.ndarray]) -> dict:
     }
 
 
-def critic_ranking(critic_mean, scored: dict[str, np.ndarray]) -> dict:
-    """Sums over the swinging wrong-way steps losing more than ``LOSS_FLOOR``: how many there
-    are, at how many ``critic_mean(seed, obs [m, 3], u [m]) -> [m]`` rates the controller's torque
-    above the policy's, and the losses of both sets of steps."""
+def critic_ranking(critic_mean, scored: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """At the swinging wrong-way steps losing more than ``LOSS_FLOOR`` (``[m]`` each, seed by
+    seed): their ``loss``, whether ``critic_mean(seed, obs [m_i, 3], u [m_i]) -> [m_i]`` rates the
+    controller's torque above the policy's (``prefers_controller``), the critics' ``margin`` (the
+    policy's torque's value minus the controller's) and their ``value`` of the policy's torque."""
     po = sibling("pendulum_optimal")
     upright = np.abs(po.angle_normalize(scored["theta"])) < UPRIGHT
     against = (np.sign(scored["u"]) != np.sign(scored["best_u"])) & (np.abs(scored["best_u"]) > AGAINST)
     pick = ~upright & against & (scored["loss"] > LOSS_FLOOR)
-    out = {"steps": 0, "prefers_controller": 0, "loss": 0.0, "loss_prefers_controller": 0.0}
+    parts: dict[str, list] = {"loss": [], "prefers_controller": [], "margin": [], "value": []}
     for i in range(pick.shape[0]):
         m = pick[i]
-        if not m.any():
-            continue
         th, sp = scored["theta"][i][m], scored["speed"][i][m]
         obs = np.stack([np.cos(th), np.sin(th), sp], axis=-1)
-        prefers = critic_mean(i, obs, scored["best_u"][i][m]) > critic_mean(i, obs, scored["u"][i][m])
-        out["steps"] += int(m.sum())
-        out["prefers_controller"] += int(prefers.sum())
-        out["loss"] += float(scored["loss"][i][m].sum())
-        out["loss_prefers_controller"] += float(scored["loss"][i][m][prefers].sum())
-    return out
+        best, own = ((critic_mean(i, obs, scored[k][i][m]) if m.any() else np.zeros(0)) for k in ("best_u", "u"))
+        parts["loss"].append(scored["loss"][i][m])
+        parts["prefers_controller"].append(best > own)
+        parts["margin"].append(own - best)
+        parts["value"].append(own)
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def critic_summary(ranking: dict[str, np.ndarray], episodes: int) -> dict:
+    """:func:`critic_ranking`'s steps summed up (losses per episode of ``episodes``)."""
+    steps = len(ranking["loss"])
+    prefers = ranking["prefers_controller"]
+    return {"steps": steps,
+            "critic_prefers_controller": float(prefers.mean()) if steps else None,
+            "loss_of_those_steps": float(ranking["loss"].sum() / episodes),
+            "loss_where_critic_prefers_controller": float(ranking["loss"][prefers].sum() / episodes),
+            "median_loss": float(np.median(ranking["loss"])) if steps else None,
+            "median_abs_critic_margin": float(np.median(np.abs(ranking["margin"]))) if steps else None,
+            "median_abs_critic_value": float(np.median(np.abs(ranking["value"]))) if steps else None}
 
 
 def _agent_functions(result):
@@ -201,13 +213,8 @@ def main(argv=None) -> int:
         scored = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         row = breakdown(scored)
         if ranks:
-            total = {k: sum(r[k] for r in ranks) for k in ranks[0]}
-            n = len(scored["returns"].ravel())
-            row["critics"] = {"steps": total["steps"],
-                              "critic_prefers_controller": (total["prefers_controller"] / total["steps"]
-                                                            if total["steps"] else None),
-                              "loss_of_those_steps": total["loss"] / n,
-                              "loss_where_critic_prefers_controller": total["loss_prefers_controller"] / n}
+            ranking = {k: np.concatenate([r[k] for r in ranks]) for k in ranks[0]}
+            row["critics"] = critic_summary(ranking, scored["returns"].size)
         summary["algos"][algo] = row
         line = (f"{algo}: {row['episodes']} episodes, mean return {row['mean_return']:.1f}, advantage loss "
                 f"{row['loss_per_episode']:.2f} per episode: upright {row['loss_upright']:.2f} "
@@ -218,8 +225,10 @@ def main(argv=None) -> int:
                 f"episodes hold {row['share_of_loss_in_worst_5pct_episodes']:.0%} of the loss")
         if "critics" in row and row["critics"]["steps"]:
             c = row["critics"]
-            line += (f"; at {c['steps']} wrong-way steps losing over {LOSS_FLOOR} the critics rate the "
-                     f"controller's torque higher at {c['critic_prefers_controller']:.0%}")
+            line += (f"; at {c['steps']} wrong-way steps losing over {LOSS_FLOOR} (median loss "
+                     f"{c['median_loss']:.2f}) the critics rate the controller's torque higher at "
+                     f"{c['critic_prefers_controller']:.0%} (median margin {c['median_abs_critic_margin']:.2f} "
+                     f"on values of median size {c['median_abs_critic_value']:.0f})")
         print(line, flush=True)
     _common.write_json(args.out, summary)
     return 0
