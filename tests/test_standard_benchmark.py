@@ -2,7 +2,6 @@
 (resumable: a second call skips the finished group) and ``report.py``'s rliable figures checked
 against an independent numpy IQM and a hand-computed probability of improvement."""
 
-import importlib.util
 import json
 import os
 import sys
@@ -14,14 +13,8 @@ from scipy import stats
 from dmlac_jax import Config
 
 _BENCH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "standard")
-sys.path.insert(0, os.path.dirname(_BENCH))  # for benchmarks/_common.py
-
-
-def _load(name):  # by path, under its own name: benchmarks/thesis has scripts of the same names
-    spec = importlib.util.spec_from_file_location(f"standard_{name}", os.path.join(_BENCH, f"{name}.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+sys.path[:0] = [_BENCH, os.path.dirname(_BENCH)]  # for _siblings.py and benchmarks/_common.py
+from _siblings import load as _load  # noqa: E402  (by path: benchmarks/thesis has scripts of the same names)
 
 
 report, standard_run, spread = _load("report"), _load("run"), _load("spread")
@@ -287,8 +280,11 @@ def test_ablations_compare_a_variant_with_the_preset_on_its_seeds_and_the_contro
         by_hand = np.mean(variant[:, k, None] > preset[None, :5, k])
         assert out["rows"]["u10"]["probability_of_improvement_over_preset"][k][0] == pytest.approx(by_hand)
     assert out["rows"]["u10"]["target_met"] is False  # -500 at 1,000 is fine, but the IQM at 2,000 is not >= -155
+    assert out["rows"]["u10"]["final_per_seed"] == variant[:, -1].tolist()
+    assert out["ceiling_final_per_set"] == (np.arange(5.0) - 140).tolist()  # sets 0-4 at the last step
     table = ablations.markdown(out)
     assert "| controller |" in table and "| u10 |" in table and "P(variant > preset)" in table
+    assert "| controller (same episodes) | -140.0 | -139.0 | -138.0 | -137.0 | -136.0 |" in table
     _fake_group(tmp_path / "abl" / "moved", "mbac", list(range(99, 104)), variant.tolist())
     with pytest.raises(SystemExit, match="variants ran different training seeds"):
         ablations.load_rows("pendulum-v1", ["u10", "moved"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))

@@ -92,14 +92,11 @@ def ceiling_rows(ceiling: dict, places: list[int], steps: list[int]) -> dict:
 
 def compare(rows: dict[str, dict], reps: int, ceiling: dict | None, task: str, seed: int = 0) -> dict:
     """The statistics of every row (see the module docstring)."""
-    from rliable import library as rly
-    from rliable import metrics
-
     report = sibling("report")
     stats = report.statistics(rows, reps, seed)
     steps = rows[PRESET]["step"]
     out = {"step": steps, "seeds": rows[PRESET]["seeds"], "rows": {}}
-    np.random.seed(seed)
+    np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
     places = [seed_places(rows[PRESET])[s] for s in rows[PRESET]["seeds"]]
     cap = ceiling_rows(ceiling, places, steps) if ceiling else None
     late = np.asarray(steps) >= 3000
@@ -110,13 +107,10 @@ def compare(rows: dict[str, dict], reps: int, ceiling: dict | None, task: str, s
                "commands": run["commands"]}
         if task in report.TARGETS:
             row["target_met"], row["target"] = report.TARGETS[task][1](steps, run["returns"], np.asarray(row["iqm"]))
+        row["final_per_seed"] = run["returns"][:, -1].tolist()
         if name != PRESET:
-            poi = []
-            for k in range(len(steps)):
-                pair = {"p": (run["returns"][:, None, k], rows[PRESET]["returns"][:, None, k])}
-                p, ci = rly.get_interval_estimates(pair, metrics.probability_of_improvement, reps=reps)
-                poi.append([float(p["p"]), *map(float, np.ravel(ci["p"]))])
-            row["probability_of_improvement_over_preset"] = poi
+            row["probability_of_improvement_over_preset"] = report.probability_of_improvement(
+                run["returns"], rows[PRESET]["returns"], reps)
         if cap is not None:
             gap = np.asarray(cap["iqm"]) - np.asarray(row["iqm"])
             row["gap_to_ceiling"] = gap.tolist()
@@ -124,6 +118,7 @@ def compare(rows: dict[str, dict], reps: int, ceiling: dict | None, task: str, s
         out["rows"][name] = row
     if cap is not None:
         out["ceiling_iqm"] = cap["iqm"]
+        out["ceiling_final_per_set"] = cap["per_set"][:, -1].tolist()
     return out
 
 
@@ -154,6 +149,13 @@ def markdown(summary: dict) -> str:
               "| variant | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 1)]
     for name, per_k in poi:
         lines.append(f"| {name} | " + " | ".join(f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in per_k) + " |")
+    seeds = summary["seeds"]
+    lines += ["", "Final evaluation return of each seed:", "",
+              "| variant | " + " | ".join(f"seed {s}" for s in seeds) + " |", "|" + "---|" * (len(seeds) + 1)]
+    if "ceiling_final_per_set" in summary:
+        lines.append("| controller (same episodes) | " + " | ".join(f"{v:.1f}" for v in summary["ceiling_final_per_set"]) + " |")
+    for name, row in summary["rows"].items():
+        lines.append(f"| {name} | " + " | ".join(_number(v, scale) for v in row["final_per_seed"]) + " |")
     targets = [(n, r) for n, r in summary["rows"].items() if "target" in r]
     if targets:
         lines += ["", "| variant | the target's check on these seeds |", "|---|---|"]

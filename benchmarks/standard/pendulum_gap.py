@@ -98,13 +98,20 @@ def play_scored(act, loss, seeds: list[int], episodes: int) -> dict[str, np.ndar
     return out
 
 
-def breakdown(scored: dict[str, np.ndarray]) -> dict:
-    """Where the losses of :func:`play_scored` lie (per episode: sums over its steps, averaged)."""
+def _phases(scored: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``(upright, against)`` masks of :func:`play_scored`'s steps: balancing (``|theta| <
+    UPRIGHT``), and pushing against the controller's torque (opposite sign, it above ``AGAINST``)."""
     po = sibling("pendulum_optimal")
-    n_episodes = scored["returns"].size
-    loss = scored["loss"]
     upright = np.abs(po.angle_normalize(scored["theta"])) < UPRIGHT
     against = (np.sign(scored["u"]) != np.sign(scored["best_u"])) & (np.abs(scored["best_u"]) > AGAINST)
+    return upright, against
+
+
+def breakdown(scored: dict[str, np.ndarray]) -> dict:
+    """Where the losses of :func:`play_scored` lie (per episode: sums over its steps, averaged)."""
+    n_episodes = scored["returns"].size
+    loss = scored["loss"]
+    upright, against = _phases(scored)
     per_episode = loss.sum(axis=2).ravel()
     top = np.sort(per_episode)[::-1][:max(1, n_episodes // 20)]
     return {
@@ -126,9 +133,7 @@ def critic_ranking(critic_mean, scored: dict[str, np.ndarray]) -> dict[str, np.n
     seed): their ``loss``, whether ``critic_mean(seed, obs [m_i, 3], u [m_i]) -> [m_i]`` rates the
     controller's torque above the policy's (``prefers_controller``), the critics' ``margin`` (the
     policy's torque's value minus the controller's) and their ``value`` of the policy's torque."""
-    po = sibling("pendulum_optimal")
-    upright = np.abs(po.angle_normalize(scored["theta"])) < UPRIGHT
-    against = (np.sign(scored["u"]) != np.sign(scored["best_u"])) & (np.abs(scored["best_u"]) > AGAINST)
+    upright, against = _phases(scored)
     pick = ~upright & against & (scored["loss"] > LOSS_FLOOR)
     parts: dict[str, list] = {"loss": [], "prefers_controller": [], "margin": [], "value": []}
     for i in range(pick.shape[0]):

@@ -120,6 +120,20 @@ def target_lines(task: str, runs: dict[str, dict], stats: dict) -> list[str]:
     return lines
 
 
+def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int) -> list[list[float]]:
+    """``[k][p, low, high]``: rliable's probability that a run of ``x [n, k]`` beats one of
+    ``y [m, k]`` at each of the ``k`` checkpoints, with its stratified-bootstrap 95% CI."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    per_k = []
+    for k in range(x.shape[1]):
+        p, ci = rly.get_interval_estimates({"p": (x[:, None, k], y[:, None, k])},
+                                           metrics.probability_of_improvement, reps=reps)
+        per_k.append([float(p["p"]), *map(float, np.ravel(ci["p"]))])
+    return per_k
+
+
 def statistics(runs: dict[str, dict], reps: int, seed: int = 0) -> dict:
     """rliable's IQM (+ CI) per checkpoint, probability of improvement of the new agent, and the
     final performance profiles."""
@@ -138,14 +152,9 @@ def statistics(runs: dict[str, dict], reps: int, seed: int = 0) -> dict:
     if NEW_AGENT in runs:
         out["probability_of_improvement"] = {}
         for other in runs:
-            if other == NEW_AGENT:
-                continue
-            per_k = []
-            for k in range(len(runs[NEW_AGENT]["step"])):
-                pair = {"p": (runs[NEW_AGENT]["returns"][:, None, k], runs[other]["returns"][:, None, k])}
-                p, p_ci = rly.get_interval_estimates(pair, metrics.probability_of_improvement, reps=reps)
-                per_k.append([float(p["p"]), *map(float, np.ravel(p_ci["p"]))])
-            out["probability_of_improvement"][other] = per_k
+            if other != NEW_AGENT:
+                out["probability_of_improvement"][other] = probability_of_improvement(
+                    runs[NEW_AGENT]["returns"], runs[other]["returns"], reps)
     final = {a: s[..., -1] for a, s in scores.items()}
     lo = min(float(v.min()) for v in final.values())
     hi = max(float(v.max()) for v in final.values())
