@@ -165,6 +165,13 @@ class Config:
     # normalised predicted changes), so the policy seeks out what the data does not yet pin down
     # (sparse rewards). 0: off.
     disagreement_bonus: float = 0.0
+    # Branched imagination (MBPO, Janner et al. 2019; DHMBPO): the actor's start states, and the
+    # imagined rows of the critics' minibatch, are drawn from `branch_steps`-step rollouts of the
+    # current policy in the model from replay states (0: the replay states themselves).
+    # critic_imagined_fraction: the share of the critics' minibatch that is imagined transitions
+    # (a policy sample at a branched state; next state, reward, continuation from the model).
+    branch_steps: int = 0
+    critic_imagined_fraction: float = 0.0
 
     # Stabilisers. layer_norm: LayerNorm before every hidden activation of the critics (SAC, mbac)
     # and models (mbac). grad_clip: clip every gradient to this global norm. reset_every: re-initialise
@@ -453,6 +460,12 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
                  "use 'learned', or 'none' for an env that never terminates")
     _require(is_num(c.disagreement_bonus) and c.disagreement_bonus >= 0, "disagreement_bonus",
              c.disagreement_bonus, "must be a number >= 0")
+    _require(is_int(c.branch_steps) and c.branch_steps >= 0, "branch_steps", c.branch_steps,
+             "must be an integer >= 0 (model steps from the replay's states; 0: none)")
+    f = c.critic_imagined_fraction
+    _require(is_num(f) and 0 <= f <= 1, "critic_imagined_fraction", f, "must be a number in [0, 1]")
+    _require(not is_num(f) or f == 0 or round(f * c.batch_size) >= 1, "critic_imagined_fraction", f,
+             f"gives no imagined row of a minibatch of batch_size={c.batch_size}; use 0 or a larger share")
     if c.algo != "mbac":
         for name in MBAC_ONLY_REFUSED:
             _require(getattr(c, name) == getattr(Config, name), name, getattr(c, name), "applies to algo='mbac' only")
@@ -479,7 +492,7 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
 
 # mbac-only fields that other algos refuse unless at their default (off); ``Config.preset`` drops
 # a preset's own setting of them under another algo.
-MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus")
+MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,

@@ -451,6 +451,30 @@ def imagine_batch(
             "rewards": rewards, "continuations": conts}
 
 
+def branched_states(
+    start_obs: jax.Array,
+    steps: int,
+    key: jax.Array,
+    *,
+    policy_sample: Callable,
+    model_step: Callable,
+) -> jax.Array:
+    """``[B, S]``: for every sample, one state drawn uniformly from ``s~_0..s~_k`` of a ``k = steps``
+    step :func:`imagine_batch` rollout from ``start_obs [B, S]`` (MBPO's branched rollouts; DHMBPO
+    starts its pathwise horizon from such states). Only the states before the imagined
+    termination count: ``s~_j`` is eligible while ``prod_{i<j} c_i >= 0.5`` (``s~_0`` always is).
+    Constant (no gradient flows through the draw)."""
+    chex.assert_rank(start_obs, 2)
+    k_roll, k_pick = jax.random.split(key)
+    rollout = imagine_batch(start_obs, steps, k_roll, policy_sample=policy_sample, model_step=model_step)
+    alive = jnp.cumprod(rollout["continuations"], axis=0) >= 0.5  # [k, B]: s~_1..s~_k
+    eligible = 1 + jnp.sum(jnp.cumprod(alive, axis=0), axis=0)  # [B]: a prefix s~_0..s~_{n-1}
+    pick = jnp.floor(jax.random.uniform(k_pick, eligible.shape) * eligible).astype(jnp.int32)
+    pick = jnp.minimum(pick, eligible - 1)
+    states = jnp.take_along_axis(rollout["states"], pick[None, :, None], axis=0)[0]
+    return sg(states)
+
+
 def soft_i_step_returns(rollout: dict[str, jax.Array], bootstrap: jax.Array, alpha: float | jax.Array,
                         discount: float | jax.Array) -> jax.Array:
     """``[H, B]``: the ``i``-step returns (``i = 1..H``) of an :func:`imagine_batch` rollout with the

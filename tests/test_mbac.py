@@ -3,6 +3,7 @@ member independence and random-member step, the normaliser, the continuation mas
 through every path (pure JAX with a checkpoint resume, the Gymnasium host loop)."""
 
 import math
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -439,3 +440,82 @@ def test_gradient_clipping_is_member_by_member():
     clipped = clip_members(grads, 1.0)["w"]
     np.testing.assert_allclose(clipped, [[0.6, 0.8], [0.3, 0.4], [0.6, 0.8]], rtol=1e-6)  # member 1 untouched
     assert clip_members(grads, None) is grads
+
+
+def test_branched_states_draw_uniformly_from_the_rollout_before_its_termination():
+    # s' = s + 1 (the policy acts 0): a k-step rollout from s holds s, s+1, ..., s+k; every pick
+    # is one of them, each about equally often. A continuation of 0.3 after the first imagined
+    # step leaves s~_0 and s~_1 eligible (prod c = 1, then 0.3 < 0.5).
+    policy = lambda obs, key: (jnp.zeros(obs.shape[:-1] + (1,)), jnp.zeros(obs.shape[:-1]))  # noqa: E731
+    start = jnp.tile(jnp.arange(4.0)[:, None] * 10.0, (1000, 2))[:4000]  # [4000, 2]: rows 0, 10, 20, 30
+
+    def model_step(cont):
+        return lambda obs, action, key: (obs + 1.0, jnp.zeros(obs.shape[:1]), cont(obs))
+
+    always = model_step(lambda s: jnp.ones(s.shape[:1]))
+    picked = losses.branched_states(start, 3, jax.random.PRNGKey(0), policy_sample=policy, model_step=always)
+    offset = np.asarray(picked - start)
+    assert np.all(offset[:, 0] == offset[:, 1]) and set(np.unique(offset[:, 0])) == {0.0, 1.0, 2.0, 3.0}
+    counts = np.bincount(offset[:, 0].astype(int), minlength=4)
+    np.testing.assert_allclose(counts / len(offset), 0.25, atol=0.03)  # 4000 draws: sd 0.007
+    # Continuation 1 from s~_0 (rows at 0 and 20: even tens), 0.3 from s~_1 on: only s~_0, s~_1.
+    first_only = model_step(lambda s: jnp.where(s[:, 0] % 10 == 0, 1.0, 0.3))
+    picked = losses.branched_states(start, 3, jax.random.PRNGKey(1), policy_sample=policy, model_step=first_only)
+    offset = np.asarray(picked - start)[:, 0]
+    assert set(np.unique(offset)) == {0.0, 1.0}
+    np.testing.assert_allclose(np.mean(offset), 0.5, atol=0.03)
+    # An imagined termination at the first step leaves the replay state alone.
+    ends = model_step(lambda s: jnp.zeros(s.shape[:1]))
+    picked = losses.branched_states(start, 3, jax.random.PRNGKey(2), policy_sample=policy, model_step=ends)
+    np.testing.assert_array_equal(picked, start)
+
+
+def test_imagined_rows_replace_the_first_share_of_the_critics_batch():
+    agent = make_agent(Config(**TINY, critic_imagined_fraction=0.25), 3, [-2.0], [2.0])
+    state, replay = _fill(agent)
+    batch = agent.replay_buffer.sample_uniform(replay, jax.random.PRNGKey(3), 32).batch
+    starts = batch.obs[::-1] + 5.0  # any states
+    model_step = agent.model_step(state.model)
+    policy = partial(agent.policy_sample, state.policy.params)
+    key = jax.random.PRNGKey(4)
+    mixed = agent.with_imagined_rows(batch, starts, model_step, policy, key)
+    k_pi, k_model = jax.random.split(key)
+    action, _ = policy(starts[:8], k_pi)
+    next_obs, reward, cont = model_step(starts[:8], action, k_model)
+    for got, want in ((mixed.obs[:8], starts[:8]), (mixed.action[:8], action), (mixed.next_obs[:8], next_obs),
+                      (mixed.reward[:8], reward), (mixed.terminated[:8], 1.0 - cont)):
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+    for got, want in zip(mixed, batch):
+        np.testing.assert_array_equal(got[8:], np.asarray(want[8:], np.float32))
+    assert mixed.terminated.dtype == jnp.float32 and np.all((mixed.terminated[:8] > 0) & (mixed.terminated[:8] < 1))
+
+
+def test_an_all_imagined_critic_batch_ignores_the_replay_rewards():
+    # critic_imagined_fraction=1: every critic row is imagined, so the critics' update cannot
+    # depend on the stored rewards (the model's update, which fits them, is held fixed by a
+    # learning rate of 1e-30, far below a float32 step of its weights); at the default it does.
+    def critic_after(fraction, reward_shift):
+        agent = make_agent(Config(**TINY, model_lr=1e-30, critic_imagined_fraction=fraction, branch_steps=2),
+                           3, [-2.0], [2.0])
+        state, replay = _fill(agent)
+        replay = replay.replace(data=replay.data._replace(reward=replay.data.reward + reward_shift))
+        new, _, _ = jax.jit(agent.update_once)(state, replay, jax.random.PRNGKey(1))
+        return jax.tree.leaves(new.critic.params)
+
+    for a, b in zip(critic_after(1.0, 0.0), critic_after(1.0, 3.0)):
+        np.testing.assert_array_equal(a, b)
+    assert any(not np.array_equal(a, b) for a, b in zip(critic_after(0.0, 0.0), critic_after(0.0, 3.0)))
+
+
+def test_branching_is_validated_and_off_by_default():
+    c = Config(algo="mbac")
+    assert c.branch_steps == 0 and c.critic_imagined_fraction == 0.0
+    for kw, match in ((dict(branch_steps=-1), "integer >= 0"), (dict(branch_steps=1.5), "integer >= 0"),
+                      (dict(critic_imagined_fraction=1.5), r"in \[0, 1\]"),
+                      (dict(critic_imagined_fraction=0.001, batch_size=64), "no imagined row")):
+        field = next(iter(kw))
+        with pytest.raises(ValueError, match=f"Config.{field}=.*{match}"):
+            Config(algo="mbac", **kw)
+    with pytest.raises(ValueError, match="Config.branch_steps=.*algo='mbac' only"):
+        Config(algo="sac", branch_steps=3)
+    assert Config.preset("pendulum-v1", algo="sac").branch_steps == 0

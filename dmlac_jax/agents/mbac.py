@@ -40,7 +40,9 @@ class MBACState:
 
 @dataclasses.dataclass(frozen=True)
 class MBAC(AgentBase):
-    """One update, on uniform minibatches:
+    """One update, on uniform minibatches (with ``branch_steps`` the actor starts from branched
+    states, and with ``critic_imagined_fraction`` a share of the critics' rows is imagined from
+    them, :meth:`with_imagined_rows`):
 
     1. every model member on its own minibatch (``[K, B]`` draws): the Gaussian NLL (or squared
        error) of the normalised change and reward, plus the continuation's cross-entropy;
@@ -166,6 +168,21 @@ class MBAC(AgentBase):
         params = jax.lax.stop_gradient(model.params)
         return partial(self.model.step, params, model.normalizer)
 
+    def with_imagined_rows(self, batch: Transition, starts: jax.Array, model_step, policy_sample,
+                           key: jax.Array) -> Transition:
+        """``batch [B]`` with its first ``m = round(critic_imagined_fraction * B)`` rows imagined:
+        ``a~ ~ pi(s~)`` at ``starts[:m]``, ``(s~', r~, c~)`` from the model, ``terminated = 1 - c~``
+        (a probability under a learned continuation). ``terminated`` becomes float32. Constant."""
+        m = round(self.config.critic_imagined_fraction * batch.obs.shape[0])
+        chex.assert_equal_shape([batch.obs, starts])
+        k_pi, k_model = jax.random.split(key)
+        obs = starts[:m]
+        action, _ = policy_sample(obs, k_pi)
+        next_obs, reward, continuation = model_step(obs, action, k_model)
+        imagined = jax.lax.stop_gradient(Transition(obs, action, reward, next_obs, 1.0 - continuation))
+        real = batch._replace(terminated=batch.terminated.astype(jnp.float32))
+        return jax.tree.map(lambda x, y: jnp.concatenate([x, y[m:]]), imagined, real)
+
     def _model_update(self, model: ModelState, replay_state: ReplayState, key: jax.Array):
         c, ensemble = self.config, self.model
         b = self.replay_buffer.sample_uniform(replay_state, key, (c.ensemble_size, c.batch_size)).batch  # [K, B, ...]
@@ -193,13 +210,20 @@ class MBAC(AgentBase):
         alpha = jnp.exp(log_alpha) if self.stochastic else jnp.float32(0.0)
         current_policy = partial(self.policy_sample, state.policy.params)
         target_critic = partial(self.critic_values, state.critic.target_params)
+        # Off by default (branch_steps=0, critic_imagined_fraction=0): the replay's draws as they are,
+        # and no extra key is drawn, so runs without them are unchanged.
+        starts = b.obs  # the actor's start states
+        if c.branch_steps:
+            starts = losses.branched_states(b.obs, c.branch_steps, jax.random.fold_in(key, 7),
+                                            policy_sample=current_policy, model_step=model_step)
+        if c.value_kind == "q" and c.disagreement_bonus:  # the real transition's optimism, as imagined
+            b = b._replace(reward=b.reward + self.model.bonus(  # rewards carry it
+                jax.lax.stop_gradient(model.params), model.normalizer, b.obs, b.action))
+        if c.critic_imagined_fraction:
+            b = self.with_imagined_rows(b, starts, model_step, current_policy, jax.random.fold_in(key, 8))
         if c.value_kind == "q":
-            reward = b.reward
-            if c.disagreement_bonus:  # the real transition's optimism, as imagined rewards carry it
-                reward = reward + self.model.bonus(jax.lax.stop_gradient(model.params), model.normalizer,
-                                                   b.obs, b.action)
             targets = losses.imagined_q_targets(
-                reward, b.next_obs, b.terminated, c.n_step, c.lam, alpha, c.discount, k_target,
+                b.reward, b.next_obs, b.terminated, c.n_step, c.lam, alpha, c.discount, k_target,
                 policy_sample=current_policy, model_step=model_step,
                 bootstrap_q=lambda s, a: self.pair_value(target_critic(s, a), k_pair))
         else:
@@ -219,7 +243,7 @@ class MBAC(AgentBase):
         (policy_loss, (objective, log_prob)), grads = jax.value_and_grad(
             partial(losses.pathwise_actor_loss, policy_sample=self.policy_sample, model_step=model_step,
                     terminal_value=terminal_value), has_aux=True
-        )(state.policy.params, b.obs, jax.lax.stop_gradient(alpha), c.discount, c.horizon, k_actor, c.actor_lambda)
+        )(state.policy.params, starts, jax.lax.stop_gradient(alpha), c.discount, c.horizon, k_actor, c.actor_lambda)
         policy = gradient_step(state.policy, grads, opts["policy"])
 
         temperature = state.temperature
