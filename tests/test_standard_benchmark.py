@@ -145,6 +145,16 @@ def test_tiny_run_writes_evaluations_and_resumes_as_finished(tmp_path, capsys):
     assert g["step"] == [20, 40] and np.asarray(g["returns"]).shape == (2, 2) and g["seeds"] == [0, 1]
     assert standard_run.main(args) == 0
     assert "finished, skipped" in capsys.readouterr().out
+    # training_metrics reads the group's checkpoint: every logged metric and the return-to-go.
+    out = tmp_path / "metrics.json"
+    assert _load("training_metrics").main(["pendulum-v1", "--algo", "sac", "--task-dir", str(tmp_path), "--at",
+                                           "20,40", "--window", "10", "--tail", "0", "--json", str(out)]) == 0
+    with open(out) as f:
+        m = json.load(f)
+    assert m["step"] == [20, 40] and m["group"] == "seeds-0-1" and m["discount"] == 0.99
+    assert {"q_target", "alpha", "return_to_go"} <= set(m["per_seed"])
+    assert np.asarray(m["per_seed"]["return_to_go"]).shape == (2, 2)
+    assert np.all(np.isfinite(m["per_seed"]["q_target"]))
 
 
 def test_spread_draws_protocol_evaluations_and_takes_the_iqm_over_seeds():
@@ -430,3 +440,37 @@ def test_the_peers_run_the_presets_sac_settings_and_evaluation():
     assert len(set(np.round(returns, 3))) == 3  # distinct start states
     constant = lambda obs: np.array([0.5], np.float32)  # noqa: E731
     np.testing.assert_allclose(peer.evaluate(constant, "Pendulum-v1", 3, 123), np.mean(returns), rtol=1e-6)
+
+
+def test_training_metrics_return_to_go_and_windows_against_a_direct_sum():
+    from types import SimpleNamespace
+
+    tm = _load("training_metrics")
+    rng = np.random.default_rng(0)
+    rewards = rng.normal(size=(2, 30))
+    ends = np.zeros((2, 30), bool)
+    ends[0, [9, 19, 29]] = True  # three episodes of 10
+    ends[1, [4, 29]] = True      # one of 5, one of 25
+    g, left = tm.return_to_go(rewards, ends, 0.9)
+    for seed in range(2):
+        stops = np.flatnonzero(ends[seed])
+        for s in range(30):
+            stop = stops[stops >= s][0]
+            assert left[seed, s] == stop - s
+            np.testing.assert_allclose(g[seed, s], sum(0.9 ** k * rewards[seed, s + k] for k in range(stop - s + 1)))
+    # Windows (t - w, t] of 1-based steps: indices t - w .. t - 1; a mask keeps some of them.
+    means = tm.window_means(rewards, [10, 30], 5)
+    np.testing.assert_allclose(means[:, 0], rewards[:, 5:10].mean(axis=1))
+    np.testing.assert_allclose(means[:, 1], rewards[:, 25:30].mean(axis=1))
+    masked = tm.window_means(rewards, [10], 5, left >= 3)  # seed 0: steps 5, 6 left >= 3; seed 1: 5..9
+    np.testing.assert_allclose(masked[0, 0], rewards[0, 5:7].mean())
+    np.testing.assert_allclose(masked[1, 0], rewards[1, 5:10].mean())
+    assert np.isnan(tm.window_means(rewards, [10], 2, left >= 20)[0, 0])
+    with pytest.raises(ValueError, match="outside the run"):
+        tm.window_means(rewards, [31], 5)
+    # summarise: every metric's window and the return-to-go where the episode had `tail` steps left.
+    result = SimpleNamespace(rewards=rewards, terminated=np.zeros((2, 30), bool), truncated=ends,
+                             metrics={"alpha": np.ones((2, 30))}, config=SimpleNamespace(discount=0.9))
+    rows = tm.summarise(result, [20], 10, tail=3)
+    np.testing.assert_allclose(rows["alpha"], 1.0)
+    np.testing.assert_allclose(rows["return_to_go"][:, 0], [g[0, 10:17].mean(), g[1, 10:20].mean()])

@@ -216,9 +216,10 @@ class MBAC(AgentBase):
         if c.branch_steps:
             starts = losses.branched_states(b.obs, c.branch_steps, jax.random.fold_in(key, 7),
                                             policy_sample=current_policy, model_step=model_step)
-        if c.value_kind == "q" and c.disagreement_bonus:  # the real transition's optimism, as imagined
-            b = b._replace(reward=b.reward + self.model.bonus(  # rewards carry it
-                jax.lax.stop_gradient(model.params), model.normalizer, b.obs, b.action))
+        if c.value_kind == "q" and c.disagreement_bonus:
+            # The real transitions' optimism, as the imagined rewards carry it.
+            bonus = self.model.bonus(jax.lax.stop_gradient(model.params), model.normalizer, b.obs, b.action)
+            b = b._replace(reward=b.reward + bonus)
         if c.critic_imagined_fraction:
             b = self.with_imagined_rows(b, starts, model_step, current_policy, jax.random.fold_in(key, 8))
         if c.value_kind == "q":
