@@ -464,7 +464,7 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
              "must be an integer >= 0 (model steps from the replay's states; 0: none)")
     f = c.critic_imagined_fraction
     _require(is_num(f) and 0 <= f <= 1, "critic_imagined_fraction", f, "must be a number in [0, 1]")
-    _require(not is_num(f) or f == 0 or round(f * c.batch_size) >= 1, "critic_imagined_fraction", f,
+    _require(f == 0 or round(f * c.batch_size) >= 1, "critic_imagined_fraction", f,
              f"gives no imagined row of a minibatch of batch_size={c.batch_size}; use 0 or a larger share")
     if c.algo != "mbac":
         for name in MBAC_ONLY_REFUSED:

@@ -467,8 +467,9 @@ def branched_states(
     chex.assert_rank(start_obs, 2)
     k_roll, k_pick = jax.random.split(key)
     rollout = imagine_batch(start_obs, steps, k_roll, policy_sample=policy_sample, model_step=model_step)
-    alive = jnp.cumprod(rollout["continuations"], axis=0) >= 0.5  # [k, B]: s~_1..s~_k
-    eligible = 1 + jnp.sum(jnp.cumprod(alive, axis=0), axis=0)  # [B]: a prefix s~_0..s~_{n-1}
+    # [k, B], s~_1..s~_k: a product of continuations in [0, 1] only falls, so this is a prefix.
+    alive = jnp.cumprod(rollout["continuations"], axis=0) >= 0.5
+    eligible = 1 + jnp.sum(alive, axis=0)  # [B]: s~_0..s~_{n-1} are eligible
     pick = jnp.floor(jax.random.uniform(k_pick, eligible.shape) * eligible).astype(jnp.int32)
     pick = jnp.minimum(pick, eligible - 1)
     states = jnp.take_along_axis(rollout["states"], pick[None, :, None], axis=0)[0]

@@ -115,8 +115,8 @@ def main(argv: list[str] | None = None) -> int:
                  for j in range(len(at))]
         print(f"  {name:14s} " + " | ".join(f"{t}: {c}" for t, c in zip(at, cells)))
     if args.json:
-        command = "python " + " ".join(shlex.quote(a) for a in
-                                       [os.path.relpath(__file__, _ROOT), *(sys.argv[1:] if argv is None else argv)])
+        command = shlex.join(["python", "benchmarks/standard/training_metrics.py",
+                              *(sys.argv[1:] if argv is None else argv)])
         _common.write_json(args.json, {
             "task": args.task, "algo": args.algo, "group": group, "discount": result.config.discount,
             "window": args.window, "tail": args.tail, "step": at,
