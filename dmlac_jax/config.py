@@ -187,6 +187,10 @@ class Config:
     eval_every: int | None = None  # environment steps between evaluations; None: never
     eval_env: str | None = None  # Gymnasium id; None: the counterpart of env (see GYMNASIUM_COUNTERPARTS)
     eval_episodes: int = 10
+    # Seed i of the run is evaluated on the episodes of Gymnasium seed EVAL_SEED_BASE + t + i +
+    # eval_seed_offset at step t: a group run alone meets the episodes it would meet at its place
+    # in a larger group (benchmarks/standard/run.py --eval-group).
+    eval_seed_offset: int = 0
 
     # Host loop and devices.
     num_devices: int | None = None  # devices to shard seeds over (None: as many local devices as divide num_seeds)
@@ -334,6 +338,8 @@ def validate(c: Config) -> None:
              c.eval_every, "must be None or a positive integer")
     _require(is_int(c.eval_episodes) and c.eval_episodes >= 1, "eval_episodes", c.eval_episodes,
              "must be a positive integer")
+    _require(is_int(c.eval_seed_offset) and c.eval_seed_offset >= 0, "eval_seed_offset", c.eval_seed_offset,
+             "must be a non-negative integer")
     _require(c.eval_every is None or eval_env_id(c) is not None, "eval_env", c.eval_env,
              f"is needed with eval_every for env {c.env!r} (no Gymnasium counterpart is known)")
     for name in ("seed", "learning_starts", "absorbing_transitions", "step_offset", "warmup_episodes",

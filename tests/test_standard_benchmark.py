@@ -47,13 +47,15 @@ def test_a_presets_mbac_only_settings_are_dropped_under_sac_and_ddpg_but_an_expl
     assert Config.preset("mountaincar-v0", disagreement_bonus=0.0).disagreement_bonus == 0.0
 
 
-def _fake_group(root, algo, seeds, returns, devices=1):
+def _fake_group(root, algo, seeds, returns, devices=1, eval_seed_offset=None):
     d = os.path.join(root, "pendulum-v1", algo, f"seeds-{seeds[0]}-{seeds[-1]}")
-    os.makedirs(d)
+    os.makedirs(d, exist_ok=True)
+    group = {"task": "pendulum-v1", "algo": algo, "seeds": seeds, "step": [1000, 2000], "returns": returns,
+             "wall_seconds": 60.0, "updates_per_second": 10.0, "devices": devices, "command": f"run {algo}"}
+    if eval_seed_offset is not None:
+        group["config"] = {"eval_seed_offset": eval_seed_offset}
     with open(os.path.join(d, "evals.json"), "w") as f:
-        json.dump({"task": "pendulum-v1", "algo": algo, "seeds": seeds, "step": [1000, 2000],
-                   "returns": returns, "wall_seconds": 60.0, "updates_per_second": 10.0, "devices": devices,
-                   "command": f"run {algo}"}, f)
+        json.dump(group, f)
 
 
 def test_report_statistics_match_an_independent_computation(tmp_path):
@@ -186,6 +188,38 @@ def test_evaluation_par_replays_the_protocols_own_episode_sets():
     assert table[0, 0] != table[0, 1]  # the sets differ
 
 
+def test_a_group_run_alone_meets_the_episodes_of_its_place_in_a_larger_group():
+    """Seed 12 run alone with eval_seed_offset=1 trains and is evaluated exactly as seed 12 at
+    place 1 of a group of two; at offset 0 its final policy meets other episodes."""
+    from dmlac_jax import train
+    from dmlac_jax.evaluation import evaluate_policy
+
+    config = Config.preset("pendulum-v1", algo="sac", num_seeds=2, seed=11, total_steps=60, eval_every=30,
+                           eval_episodes=2, learning_starts=30, batch_size=16, updates_per_step=1,
+                           policy_hidden=(16,), sa_hidden=(16,), embed_dim=16, progress=False)
+    pair = train(config)
+    alone = train(config.replace(num_seeds=1, seed=12, eval_seed_offset=1))
+    np.testing.assert_allclose(alone.evaluations["returns"][0], pair.evaluations["returns"][1], rtol=1e-6)
+    at_place_0 = evaluate_policy(alone.config, alone.agent, alone.obs_dim, alone.action_low, "Pendulum-v1", 2,
+                                 seed=10_000 + 60)
+    assert abs(at_place_0[0] - alone.evaluations["returns"][0, -1]) > 1e-3
+    with pytest.raises(ValueError, match="eval_seed_offset"):
+        config.replace(eval_seed_offset=-1)
+
+
+def test_run_places_one_seed_groups_as_in_a_group_of_eval_group(capsys):
+    args = standard_run.make_parser().parse_args(["halfcheetah-v5", "--seed", "100", "--group", "1",
+                                                  "--eval-group", "5"])
+    assert [standard_run.eval_place(first, args) for first in range(100, 106)] == [0, 1, 2, 3, 4, 0]
+    config = standard_run.build_config("halfcheetah-v5", "mbac", 103, 1, args)
+    assert config.seed == 103 and config.num_seeds == 1 and config.eval_seed_offset == 3
+    same = standard_run.make_parser().parse_args(["halfcheetah-v5", "--seed", "100", "--group", "5"])
+    assert standard_run.eval_place(105, same) == 0  # default: a seed's place is its index in its group
+    with pytest.raises(SystemExit):
+        standard_run.main(["pendulum-v1", "--group", "2", "--eval-group", "5"])
+    assert "--eval-group must be a positive multiple of --group (2), got 5" in capsys.readouterr().err
+
+
 def test_the_optimal_controllers_dynamics_are_gymnasiums_pendulum_step():
     import gymnasium as gym
 
@@ -298,6 +332,15 @@ def test_ablations_compare_a_variant_with_the_preset_on_its_seeds_and_the_contro
     _fake_group(tmp_path / "abl" / "moved", "mbac", list(range(99, 104)), variant.tolist())
     with pytest.raises(SystemExit, match="variants ran different training seeds"):
         ablations.load_rows("pendulum-v1", ["u10", "moved"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
+    for seed in range(100, 105):  # one seed per group, each evaluated at its place in a group of 5
+        _fake_group(tmp_path / "abl" / "alone", "mbac", [seed], variant[seed - 100:seed - 99].tolist(),
+                    eval_seed_offset=seed - 100)
+    alone = ablations.load_rows("pendulum-v1", ["alone"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
+    np.testing.assert_array_equal(alone["alone"]["returns"], variant)
+    (tmp_path / "abl" / "alone" / "pendulum-v1" / "mbac" / "seeds-101-101" / "evals.json").unlink()
+    _fake_group(tmp_path / "abl" / "alone", "mbac", [101], variant[1:2].tolist())  # at place 0
+    with pytest.raises(SystemExit, match=r"seeds \[101\] hold other places"):
+        ablations.load_rows("pendulum-v1", ["alone"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
     _fake_group(tmp_path / "standard2", "mbac", list(range(95, 105)), preset.tolist())
     with pytest.raises(SystemExit, match=r"seeds \[100, 101, 102, 103, 104\] hold other places"):
         ablations.load_rows("pendulum-v1", ["u10"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard2"))

@@ -40,8 +40,8 @@ PRESET = "preset"
 
 
 def seed_places(run: dict) -> dict[int, int]:
-    """``{training seed: its place in its group}`` of a ``report.load_task`` run."""
-    return {seed: i for group in run["groups"] for i, seed in enumerate(group["seeds"])}
+    """``{training seed: its place}`` of a ``report.load_task`` run (the episode set it met)."""
+    return {seed: place for group in run["groups"] for seed, place in zip(group["seeds"], group["places"])}
 
 
 def load_rows(task: str, variants: list[str], algo: str, ablations: str, baseline: str) -> dict[str, dict]:

@@ -193,7 +193,7 @@ def stored_runs(task_dir: str) -> dict[str, dict]:
     met: env seed 10,000 + t + offset) and its evaluation returns."""
     out = {}
     for algo, run in sibling("report").load_task(task_dir).items():
-        place = {seed: i for group in run["groups"] for i, seed in enumerate(group["seeds"])}
+        place = {seed: p for group in run["groups"] for seed, p in zip(group["seeds"], group["places"])}
         out[algo] = {"offsets": [place[seed] for seed in run["seeds"]],
                      "returns": {str(step): run["returns"][:, k] for k, step in enumerate(run["step"])}}
     return out

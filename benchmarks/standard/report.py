@@ -32,8 +32,9 @@ NEW_AGENT = "mbac"
 
 
 def load_task(task_dir: str) -> dict[str, dict]:
-    """``{algo: {"seeds": [n], "step": [k], "returns": [n, k], "groups": [{"seeds", "wall_seconds",
-    "updates_per_second"}], "commands"}}`` from every group's ``evals.json`` under ``task_dir``."""
+    """``{algo: {"seeds": [n], "step": [k], "returns": [n, k], "groups": [{"seeds", "places",
+    "wall_seconds", "updates_per_second"}], "commands"}}`` from every group's ``evals.json`` under
+    ``task_dir`` (a seed's place is the episode set it met: env seed 10,000 + t + place at step t)."""
     out: dict[str, dict] = {}
     for path in sorted(glob.glob(os.path.join(task_dir, "*", "seeds-*", "evals.json"))):
         with open(path) as f:
@@ -44,8 +45,10 @@ def load_task(task_dir: str) -> dict[str, dict]:
         a["step"] = g["step"]
         a["seeds"] += g["seeds"]
         a["returns"] += g["returns"]
-        a["groups"].append({"seeds": g["seeds"], "wall_seconds": g["wall_seconds"],
-                            "updates_per_second": g["updates_per_second"], "devices": g.get("devices")})
+        offset = (g.get("config") or {}).get("eval_seed_offset", 0)  # seed i met env seed 10,000 + t + offset + i
+        a["groups"].append({"seeds": g["seeds"], "places": [offset + i for i in range(len(g["seeds"]))],
+                            "wall_seconds": g["wall_seconds"], "updates_per_second": g["updates_per_second"],
+                            "devices": g.get("devices")})
         if g["command"] not in a["commands"]:
             a["commands"].append(g["command"])
     for a in out.values():

@@ -5,14 +5,16 @@ the deterministic policy evaluated in the real Gymnasium environment every ``eva
 Usage::
 
     python benchmarks/standard/run.py TASK [--algos mbac,sac,ddpg] [--seeds 10] [--seed 0]
-                                      [--group 5] [--steps N] [--eval-every N] [--eval-episodes 10]
+                                      [--group 5] [--eval-group N] [--steps N] [--eval-every N] [--eval-episodes 10]
                                       [--set field=value ...] [--out-root DIR] [--force]
 
 ``TASK`` is a standard preset: ``pendulum-v1``, ``mountaincar-v0``, ``reacher-v5`` or
 ``halfcheetah-v5``. Every algorithm runs on the same training seeds ``seed .. seed + seeds - 1``,
 ``--group`` seeds per ``train`` call (vmapped, and sharded over ``cpu_devices_for(group)`` CPU
 devices as ``dmlac-jax train`` shards them), and is evaluated on the same evaluation seeds
-(Gymnasium seed 10,000 + t + the seed's index in its group at step t).
+(Gymnasium seed 10,000 + t + the seed's place at step t: its index in its group, or with
+``--eval-group N`` its index in a group of N, so ``--group 1 --eval-group 5`` runs one seed per
+call, each small enough to finish in one sitting, on the episodes a group of 5 meets).
 Each group is checkpointed after every chunk; rerunning the command resumes an interrupted group
 and skips a finished one (``--force`` starts the selected ones afresh). Output under
 ``--out-root`` (default ``docs/standard``)::
@@ -48,11 +50,18 @@ def group_dir(out_root: str, task: str, algo: str, first: int, last: int) -> str
     return os.path.join(out_root, task, algo, f"seeds-{first}-{last}")
 
 
+def eval_place(first: int, args) -> int:
+    """The place of the group starting at training seed ``first`` in a group of ``--eval-group``
+    seeds (the group's ``eval_seed_offset``): 0 unless ``--eval-group`` exceeds ``--group``."""
+    return (first - args.seed) % (args.eval_group or args.group)
+
+
 def build_config(task: str, algo: str, first: int, count: int, args):
     from _common import parse_set
     from dmlac_jax import Config
 
-    overrides = dict(algo=algo, seed=first, num_seeds=count, progress=not args.no_progress)
+    overrides = dict(algo=algo, seed=first, num_seeds=count, progress=not args.no_progress,
+                     eval_seed_offset=eval_place(first, args))
     if args.steps:
         overrides["total_steps"] = args.steps
     if args.eval_every:
@@ -133,6 +142,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--seed", type=int, default=0, help="first training seed")
     p.add_argument("--group", type=int, default=5, help="seeds in one train call")
+    p.add_argument("--eval-group", type=int, metavar="N",
+                   help="evaluate every seed on the episodes it meets in groups of N seeds (a multiple "
+                        "of --group; default --group): seed --seed + j meets set j %% N")
     p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
     p.add_argument("--eval-every", type=int)
     p.add_argument("--eval-episodes", type=int)
@@ -144,7 +156,12 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = make_parser().parse_args(argv)
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    if args.group < 1:
+        parser.error(f"--group must be a positive integer, got {args.group}")
+    if args.eval_group is not None and (args.eval_group < 1 or args.eval_group % args.group):
+        parser.error(f"--eval-group must be a positive multiple of --group ({args.group}), got {args.eval_group}")
     from dmlac_jax.devices import configure_cpu_devices
 
     configure_cpu_devices("auto", args.group)  # seeds sharded over CPU devices as the CLI does

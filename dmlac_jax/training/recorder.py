@@ -19,7 +19,7 @@ from dmlac_jax.training.sharding import fetch
 from dmlac_jax.training.state import EnvironmentFailed, Learner, StepLog, TrainingDiverged, TrainResult
 from dmlac_jax.training.tensorboard import TensorBoardLog
 
-EVAL_SEED_BASE = 10_000  # the evaluation after step t seeds its episodes from EVAL_SEED_BASE + t
+EVAL_SEED_BASE = 10_000  # the evaluation after step t seeds seed i's episodes from EVAL_SEED_BASE + t + i (+ eval_seed_offset)
 
 
 class Recorder:
@@ -100,7 +100,8 @@ class Recorder:
             column[:, -1] = evaluate_policy(config, fetch(agent_states), self.parts.agent.obs_dim,
                                             np.asarray(self.parts.exploration.action_low, np.float32),
                                             eval_env_id(config), config.eval_episodes,
-                                            seed=EVAL_SEED_BASE + t_end, seed_offsets=self.seed_offsets)
+                                            seed=EVAL_SEED_BASE + t_end + config.eval_seed_offset,
+                                            seed_offsets=self.seed_offsets)
         return column
 
     def result(self, learner: Learner, compile_seconds: float, run_seconds: float, action_low,
