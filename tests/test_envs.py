@@ -111,7 +111,7 @@ def test_pendulum_reset_distribution():
 
 @pytest.fixture(scope="module")
 def mountain_car_rollout_fn():
-    env, n = MountainCarContinuous(), 400
+    env = MountainCarContinuous()
 
     @jax.jit
     def rollout(key, actions, bang_bang):

@@ -47,10 +47,10 @@ def test_a_presets_mbac_only_settings_are_dropped_under_sac_and_ddpg_but_an_expl
     assert Config.preset("mountaincar-v0", disagreement_bonus=0.0).disagreement_bonus == 0.0
 
 
-def _fake_group(root, algo, seeds, returns, devices=1, eval_seed_offset=None):
+def _fake_group(root, algo, seeds, returns, devices=1, eval_seed_offset=None, step=(1000, 2000)):
     d = os.path.join(root, "pendulum-v1", algo, f"seeds-{seeds[0]}-{seeds[-1]}")
     os.makedirs(d, exist_ok=True)
-    group = {"task": "pendulum-v1", "algo": algo, "seeds": seeds, "step": [1000, 2000], "returns": returns,
+    group = {"task": "pendulum-v1", "algo": algo, "seeds": seeds, "step": list(step), "returns": returns,
              "wall_seconds": 60.0, "updates_per_second": 10.0, "devices": devices, "command": f"run {algo}"}
     if eval_seed_offset is not None:
         group["config"] = {"eval_seed_offset": eval_seed_offset}
@@ -341,6 +341,15 @@ def test_ablations_compare_a_variant_with_the_preset_on_its_seeds_and_the_contro
     _fake_group(tmp_path / "abl" / "alone", "mbac", [101], variant[1:2].tolist())  # at place 0
     with pytest.raises(SystemExit, match=r"seeds \[101\] hold other places"):
         ablations.load_rows("pendulum-v1", ["alone"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
+    _fake_group(tmp_path / "abl" / "short", "mbac", list(range(100, 105)), variant[:, :1].tolist(), step=(1000,))
+    short = ablations.load_rows("pendulum-v1", ["short"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
+    assert short["preset"]["step"] == [1000]  # the preset's curve up to the variant's last step
+    np.testing.assert_array_equal(short["preset"]["returns"], preset[:5, :1])
+    with pytest.raises(SystemExit, match="evaluated at different steps"):
+        ablations.load_rows("pendulum-v1", ["u10", "short"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
+    _fake_group(tmp_path / "abl" / "off", "mbac", list(range(100, 105)), variant[:, :1].tolist(), step=(1500,))
+    with pytest.raises(SystemExit, match=r"variants evaluated at steps \[1500\], the preset at \[1000, 2000\]"):
+        ablations.load_rows("pendulum-v1", ["off"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
     _fake_group(tmp_path / "standard2", "mbac", list(range(95, 105)), preset.tolist())
     with pytest.raises(SystemExit, match=r"seeds \[100, 101, 102, 103, 104\] hold other places"):
         ablations.load_rows("pendulum-v1", ["u10"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard2"))

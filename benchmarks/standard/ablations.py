@@ -10,9 +10,11 @@ Usage::
 A variant is a directory ``<ablations>/<variant>/<task>/<algo>/seeds-*/evals.json`` written by
 ``run.py --out-root`` (each ``evals.json`` holds its group's configuration and command). The
 preset's stored run (``<baseline>/<task>/<algo>``) is cut down to the variant's training seeds;
-a seed must hold the same place in its group in both (seed ``i`` of a group meets env seed
-10,000 + t + i at step t), so every row met the same evaluation episodes. For each row, with
-rliable: the IQM over seeds and its stratified-bootstrap 95% CI at every evaluation, the task's
+a seed must hold the same place in both (seed ``i`` of a group meets env seed 10,000 + t + i at
+step t, plus its group's ``eval_seed_offset``), so every row met the same evaluation episodes; a
+variant run for fewer steps (``run.py --steps``) meets the preset's curve up to its last step.
+For each row, with rliable: the IQM over seeds and its stratified-bootstrap 95% CI at every
+evaluation, the task's
 target checked on the row's own curves (``report.TARGETS``; on fewer seeds than the protocol's
 it says how the curves compare, it is no verdict), the probability that the variant improves on
 the preset per evaluation, and the wall time and updates/s of its groups. With ``--ceiling``
@@ -59,6 +61,10 @@ def load_rows(task: str, variants: list[str], algo: str, ablations: str, baselin
     if len(seeds) != 1:
         raise SystemExit(f"the variants ran different training seeds: {sorted(seeds)}")
     seeds = list(next(iter(seeds)))
+    steps = {tuple(r["step"]) for r in rows.values()}
+    if len(steps) != 1:
+        raise SystemExit(f"the variants were evaluated at different steps: {sorted(steps)}")
+    steps = list(next(iter(steps)))
     preset = report.load_task(os.path.join(baseline, task)).get(algo)
     if preset is None:
         raise SystemExit(f"{os.path.join(baseline, task)} holds no {algo!r} run to compare with")
@@ -67,11 +73,12 @@ def load_rows(task: str, variants: list[str], algo: str, ablations: str, baselin
         raise SystemExit(f"the preset run lacks the variants' training seeds {missing}")
     keep = [preset["seeds"].index(s) for s in seeds]
     groups = [g for g in preset["groups"] if set(seeds) & set(g["seeds"])]
-    preset = {**preset, "seeds": seeds, "returns": preset["returns"][keep], "groups": groups}
+    if preset["step"][:len(steps)] != steps:
+        raise SystemExit(f"the variants evaluated at steps {steps}, the preset at {preset['step']}")
+    preset = {**preset, "seeds": seeds, "step": steps, "returns": preset["returns"][keep][:, :len(steps)],
+              "groups": groups}  # a shorter variant meets the preset's curve up to its own last step
     places = seed_places(preset)
     for name, run in rows.items():
-        if run["step"] != preset["step"]:
-            raise SystemExit(f"{name} evaluated at steps {run['step']}, the preset at {preset['step']}")
         theirs = seed_places(run)
         moved = [s for s in seeds if theirs[s] != places[s]]
         if moved:
