@@ -9,6 +9,7 @@ import os
 import platform
 import re
 import resource
+import shlex
 import statistics
 import sys
 import time
@@ -109,6 +110,12 @@ def machine_info() -> dict[str, Any]:
     except OSError:
         pass
     return info
+
+
+def command_line(script: str, argv: list[str] | None = None) -> str:
+    """The shell line that runs ``script`` (its path from the repository root) with ``argv``
+    (``None``: this process's own arguments), as the scripts record it beside their output."""
+    return shlex.join(["python", script, *(sys.argv[1:] if argv is None else argv)])
 
 
 def write_json(path: str, payload: dict[str, Any]) -> None:

@@ -526,3 +526,15 @@ def test_training_metrics_return_to_go_and_windows_against_a_direct_sum():
     rows = tm.summarise(result, [20], 10, tail=3)
     np.testing.assert_allclose(rows["alpha"], 1.0)
     np.testing.assert_allclose(rows["return_to_go"][:, 0], [g[0, 10:17].mean(), g[1, 10:20].mean()])
+
+
+def test_the_recorded_command_line_reads_back_as_the_arguments_it_ran_with():
+    import shlex
+
+    import _common
+
+    argv = ["halfcheetah-v5", "--set", "model_hidden=(200, 200)", "--out-root", "/tmp/it's here"]
+    line = _common.command_line("benchmarks/standard/run.py", argv)
+    assert line.startswith("python benchmarks/standard/run.py halfcheetah-v5 --set ")
+    assert shlex.split(line) == ["python", "benchmarks/standard/run.py", *argv]
+    assert shlex.split(peer.command_line("peer_sbx.py", argv))[1:] == ["benchmarks/standard/peer_sbx.py", *argv]

@@ -112,7 +112,7 @@ def command_line(script: str, argv: list[str]) -> str:
 
     root = os.path.dirname(os.path.dirname(_HERE))
     python = os.path.relpath(sys.executable, root) if sys.executable.startswith(root + os.sep) else "python"
-    return f"{python} benchmarks/standard/{script} " + " ".join(shlex.quote(a) for a in argv)
+    return shlex.join([python, f"benchmarks/standard/{script}", *argv])
 
 
 def write_json(path: str, payload: dict) -> None:

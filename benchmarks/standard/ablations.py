@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import sys
 
 import numpy as np
@@ -190,8 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         with open(args.ceiling) as f:
             ceiling = json.load(f)
     summary = compare(rows, args.reps, ceiling, args.task)
-    summary["command"] = shlex.join(["python", "benchmarks/standard/ablations.py",
-                                     *(sys.argv[1:] if argv is None else argv)])
+    summary["command"] = _common.command_line("benchmarks/standard/ablations.py", argv)
     print(markdown(summary))
     if args.json:
         _common.write_json(args.json, summary)

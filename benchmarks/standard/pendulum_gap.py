@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shlex
 import sys
 
 import numpy as np
@@ -204,8 +203,7 @@ def main(argv=None) -> int:
     grid = po.Grid(n_theta, n_speed)
     loss = advantage_loss(grid, po.solve(grid, 41))
     summary = {"grid": [n_theta, n_speed], "episodes_per_seed": args.episodes, "algos": {},
-               "command": shlex.join(["python", "benchmarks/standard/pendulum_gap.py",
-                                      *(sys.argv[1:] if argv is None else argv)])}
+               "command": _common.command_line("benchmarks/standard/pendulum_gap.py", argv)}
     for algo in [a for a in args.algos.split(",") if a]:
         parts, ranks = [], []
         for result in spread.finished_results(args.task_dir, algo):

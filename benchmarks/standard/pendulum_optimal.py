@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import glob
 import os
-import shlex
 import sys
 import time
 
@@ -261,8 +260,7 @@ def main(argv=None) -> int:
                "discount": args.discount,
                "sets": args.sets, "episodes": args.episodes, "target": args.target,
                "solve_seconds": round(solve_seconds, 1), "evaluations": {},
-               "command": shlex.join(["python", "benchmarks/standard/pendulum_optimal.py",
-                                      *(sys.argv[1:] if argv is None else argv)])}
+               "command": _common.command_line("benchmarks/standard/pendulum_optimal.py", argv)}
     all_returns = []
     for step in (int(s) for s in args.steps.split(",")):
         returns, predicted = play(act, [EVAL_SEED_BASE + step + i for i in range(args.sets)], args.episodes, v0)

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import shutil
 import sys
 import time
@@ -165,7 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     from dmlac_jax.devices import configure_cpu_devices
 
     configure_cpu_devices("auto", args.group)  # seeds sharded over CPU devices as the CLI does
-    command = "python benchmarks/standard/run.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    from _common import command_line
+
+    command = command_line("benchmarks/standard/run.py", argv)
     for algo in args.algos.split(","):
         for first in range(args.seed, args.seed + args.seeds, args.group):
             count = min(args.group, args.seed + args.seeds - first)

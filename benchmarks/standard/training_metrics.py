@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shlex
 import sys
 
 import numpy as np
@@ -115,8 +114,7 @@ def main(argv: list[str] | None = None) -> int:
                  for j in range(len(at))]
         print(f"  {name:14s} " + " | ".join(f"{t}: {c}" for t, c in zip(at, cells)))
     if args.json:
-        command = shlex.join(["python", "benchmarks/standard/training_metrics.py",
-                              *(sys.argv[1:] if argv is None else argv)])
+        command = _common.command_line("benchmarks/standard/training_metrics.py", argv)
         _common.write_json(args.json, {
             "task": args.task, "algo": args.algo, "group": group, "discount": result.config.discount,
             "window": args.window, "tail": args.tail, "step": at,
