@@ -538,3 +538,30 @@ def test_the_recorded_command_line_reads_back_as_the_arguments_it_ran_with():
     assert line.startswith("python benchmarks/standard/run.py halfcheetah-v5 --set ")
     assert shlex.split(line) == ["python", "benchmarks/standard/run.py", *argv]
     assert shlex.split(peer.command_line("peer_sbx.py", argv))[1:] == ["benchmarks/standard/peer_sbx.py", *argv]
+
+
+def test_an_algorithm_with_fewer_seeds_so_far_is_listed_apart_not_compared(tmp_path):
+    """SAC and DDPG ran seeds 100-104, mbac only 100 so far: the comparison keeps the five seeds
+    and mbac's seed is listed beside theirs; one seed of mbac outside the others' keeps the old
+    rule (only the seeds every algorithm ran are compared)."""
+    rng = np.random.default_rng(2)
+    sac, ddpg = rng.normal(-300, 20, size=(5, 2)), rng.normal(-500, 20, size=(5, 2))
+    _fake_group(tmp_path, "sac", list(range(100, 105)), sac.tolist())
+    _fake_group(tmp_path, "ddpg", list(range(100, 105)), ddpg.tolist())
+    _fake_group(tmp_path, "mbac", [100], [[-150.4, -120.6]])
+    compared, under = report.split_under_way(report.load_task(str(tmp_path / "pendulum-v1")))
+    assert sorted(compared) == ["ddpg", "sac"] and list(under) == ["mbac"]
+    lines = report.under_way_lines(under, compared)
+    assert "| mbac | 100 | -150 | -121 |" in lines
+    assert f"| sac | 100 | {sac[0, 0]:.0f} | {sac[0, 1]:.0f} |" in lines
+    doc = tmp_path / "STANDARD.md"
+    doc.write_text("<!-- tables: benchmarks/standard/report.py -->\n")
+    assert report.main(["--out-root", str(tmp_path), "--doc", str(doc), "--reps", "50"]) == 0
+    text = doc.read_text()
+    assert "| sac | 5 |" in text and "| mbac | 1 |" not in text and "Under way" in text and "run mbac" in text
+    summary = json.loads((tmp_path / "pendulum-v1" / "summary.json").read_text())
+    assert summary["under_way"]["mbac"] == {"seeds": [100], "returns": [[-150.4, -120.6]]}
+    assert "mbac" not in summary["iqm"]
+    _fake_group(tmp_path, "mbac", [99], [[-150.0, -120.0]])  # a seed the others lack: compared on seed 100
+    compared, under = report.split_under_way(report.load_task(str(tmp_path / "pendulum-v1")))
+    assert not under and report.common_seeds(compared)["sac"]["seeds"] == [100]

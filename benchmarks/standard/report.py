@@ -10,7 +10,9 @@ stacked (``[seeds, checkpoints]``). With rliable (Agarwal et al. 2021, the libra
 the IQM at every checkpoint with its stratified-bootstrap 95% CI (``rly.get_interval_estimates``),
 the probability that ``mbac`` improves on each other algorithm at every checkpoint
 (``metrics.probability_of_improvement``), and the performance profiles of the final evaluation
-(``rly.create_performance_profile``). Only seeds that every algorithm of a task ran are compared.
+(``rly.create_performance_profile``). Only seeds that every algorithm of a task ran are compared;
+an algorithm that has so far run fewer seeds (some of the others') is listed apart, seed by seed,
+as under way.
 Writes ``<task>/summary.json``, ``<task>.png`` (IQM curves with CI bands) and
 ``<task>-profile.png`` under the out root, and the tables of the doc page.
 """
@@ -56,6 +58,37 @@ def load_task(task_dir: str) -> dict[str, dict]:
         a["seeds"] = [a["seeds"][i] for i in order]
         a["returns"] = np.asarray(a["returns"], np.float64)[order]
     return out
+
+
+def split_under_way(runs: dict[str, dict]) -> tuple[dict[str, dict], dict[str, dict]]:
+    """``(compared, under_way)``. An algorithm is under way while its seeds are a strict subset
+    of the seeds every other compared algorithm ran (fewest seeds first): comparing on the common
+    seeds would shrink everyone to its seeds, so it is left out and listed apart."""
+    compared, under = dict(runs), {}
+    for algo in sorted(runs, key=lambda k: len(runs[k]["seeds"])):
+        others = [set(a["seeds"]) for k, a in compared.items() if k != algo]
+        if others and set(runs[algo]["seeds"]) < set.intersection(*others):
+            under[algo] = compared.pop(algo)
+    return compared, under
+
+
+def under_way_lines(under_way: dict[str, dict], compared: dict[str, dict]) -> list[str]:
+    """A table of each under-way algorithm's per-seed evaluation returns, beside the compared
+    algorithms' returns on the same seeds (the same evaluation episodes)."""
+    if not under_way:
+        return []
+    steps = next(iter(compared.values()))["step"]
+    lines = ["Under way, so not in the comparison above (fewer seeds so far than the other algorithms): "
+             "each seed's mean evaluation return, beside the compared algorithms' on the same seeds:", "",
+             "| algorithm | seed | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 2)]
+    for algo, a in under_way.items():
+        for i, seed in enumerate(a["seeds"]):
+            rows = [(algo, a["returns"][i])] + [(other, c["returns"][c["seeds"].index(seed)])
+                                                for other, c in compared.items() if seed in c["seeds"]]
+            for name, r in rows:
+                cells = [f"{x:.0f}" for x in r[:len(steps)]] + ["-"] * (len(steps) - len(r))
+                lines.append(f"| {name} | {seed} | " + " | ".join(cells) + " |")
+    return ["", *lines]
 
 
 def common_seeds(runs: dict[str, dict]) -> dict[str, dict]:
@@ -205,7 +238,8 @@ def plot_task(task: str, runs: dict[str, dict], stats: dict, out_root: str) -> l
     return [curve, profile]
 
 
-def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, out_root: str) -> str:
+def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, out_root: str,
+                 under_way: dict[str, dict] | None = None) -> str:
     steps = runs[next(iter(runs))]["step"]
     lines = [f"## {task}", ""]
     rel = os.path.relpath(out_root, doc_dir)
@@ -231,7 +265,9 @@ def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, ou
         devices = ", ".join(str(g["devices"] or "-") for g in a["groups"])  # peers: their own layout
         wall = sum(g["wall_seconds"] for g in a["groups"])
         lines.append(f"| {algo} | {wall / 60:.1f} min | {ups} | {devices} | {a['seeds'][0]}-{a['seeds'][-1]} |")
-    commands = dict.fromkeys(c for a in runs.values() for c in a["commands"])  # once each, in order
+    lines += under_way_lines(under_way or {}, runs)
+    everything = [*runs.values(), *(under_way or {}).values()]
+    commands = dict.fromkeys(c for a in everything for c in a["commands"])  # once each, in order
     lines += ["", "Produced by:", "", "```", *commands, "python benchmarks/standard/report.py", "```", ""]
     return "\n".join(lines)
 
@@ -248,13 +284,16 @@ def main(argv: list[str] | None = None) -> int:
         runs = load_task(task_dir)
         if not runs:
             continue
+        runs, under_way = split_under_way(runs)
         runs = common_seeds(runs)
         stats = statistics(runs, args.reps)
         with open(os.path.join(task_dir, "summary.json"), "w") as f:
             json.dump({"seeds": {a: r["seeds"] for a, r in runs.items()},
-                       "step": runs[next(iter(runs))]["step"], **stats}, f, indent=1)
+                       "step": runs[next(iter(runs))]["step"], **stats,
+                       "under_way": {a: {"seeds": r["seeds"], "returns": r["returns"].tolist()}
+                                     for a, r in under_way.items()}}, f, indent=1)
         plot_task(task, runs, stats, args.out_root)
-        sections.append(task_section(task, runs, stats, os.path.dirname(args.doc), args.out_root))
+        sections.append(task_section(task, runs, stats, os.path.dirname(args.doc), args.out_root, under_way))
         print(f"{task}: " + ", ".join(f"{a} IQM@final {stats['iqm'][a][-1]:.1f}" for a in runs), flush=True)
     with open(args.doc) as f:
         doc = f.read()
