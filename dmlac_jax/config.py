@@ -172,6 +172,10 @@ class Config:
     # (a policy sample at a branched state; next state, reward, continuation from the model).
     branch_steps: int = 0
     critic_imagined_fraction: float = 0.0
+    # Unroll the imagined rollouts' lax.scan (mbac): the same computation as one program per step,
+    # which XLA:CPU runs faster at short horizons (docs/PERFORMANCE.md); sums are then taken in
+    # another order, so results differ from the rolled scan's in the last bits.
+    unroll_imagination: bool = False
 
     # Stabilisers. layer_norm: LayerNorm before every hidden activation of the critics (SAC, mbac)
     # and models (mbac). grad_clip: clip every gradient to this global norm. reset_every: re-initialise
@@ -468,6 +472,8 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
              c.disagreement_bonus, "must be a number >= 0")
     _require(is_int(c.branch_steps) and c.branch_steps >= 0, "branch_steps", c.branch_steps,
              "must be an integer >= 0 (model steps from the replay's states; 0: none)")
+    _require(isinstance(c.unroll_imagination, bool), "unroll_imagination", c.unroll_imagination,
+             "must be True or False")
     f = c.critic_imagined_fraction
     _require(is_num(f) and 0 <= f <= 1, "critic_imagined_fraction", f, "must be a number in [0, 1]")
     _require(f == 0 or round(f * c.batch_size) >= 1, "critic_imagined_fraction", f,
@@ -498,7 +504,8 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
 
 # mbac-only fields that other algos refuse unless at their default (off); ``Config.preset`` drops
 # a preset's own setting of them under another algo.
-MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction")
+MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction",
+                     "unroll_imagination")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,

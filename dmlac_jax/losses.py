@@ -428,11 +428,13 @@ def imagine_batch(
     *,
     policy_sample: Callable,
     model_step: Callable,
+    unroll: bool = False,
 ) -> dict[str, jax.Array]:
-    """``horizon`` imagined steps from ``start_obs [B, S]`` (a ``lax.scan`` over steps, the batch
-    stepped together so that :meth:`~dmlac_jax.models.ModelEnsemble.step` can give each sample its
-    own member). ``a~_j ~ pi(s~_j)``, ``(s~_{j+1}, r~_j, c_j) = model(s~_j, a~_j)``; one more
-    action is drawn at ``s~_H``. Returns time-major ``states [H+1, B, S]`` (``s~_0..s~_H``),
+    """``horizon`` imagined steps from ``start_obs [B, S]`` (a ``lax.scan`` over steps, fully
+    unrolled with ``unroll``; the batch stepped together so that
+    :meth:`~dmlac_jax.models.ModelEnsemble.step` can give each sample its own member).
+    ``a~_j ~ pi(s~_j)``, ``(s~_{j+1}, r~_j, c_j) = model(s~_j, a~_j)``; one more action is drawn at
+    ``s~_H``. Returns time-major ``states [H+1, B, S]`` (``s~_0..s~_H``),
     ``actions [H+1, B, A]``, ``log_probs [H+1, B]``, ``rewards [H, B]``, ``continuations [H, B]``."""
     chex.assert_rank(start_obs, 2)
 
@@ -443,7 +445,8 @@ def imagine_batch(
         return next_obs, (obs, action, log_prob, reward, cont)
 
     keys = jax.random.split(key, horizon + 1)
-    last_obs, (states, actions, log_probs, rewards, conts) = jax.lax.scan(step, start_obs, keys[:horizon])
+    last_obs, (states, actions, log_probs, rewards, conts) = jax.lax.scan(
+        step, start_obs, keys[:horizon], unroll=max(horizon, 1) if unroll else 1)
     last_action, last_log_prob = policy_sample(last_obs, keys[horizon])
     return {"states": jnp.concatenate([states, last_obs[None]]),
             "actions": jnp.concatenate([actions, last_action[None]]),
@@ -458,6 +461,7 @@ def branched_states(
     *,
     policy_sample: Callable,
     model_step: Callable,
+    unroll: bool = False,
 ) -> jax.Array:
     """``[B, S]``: for every sample, one state drawn uniformly from ``s~_0..s~_k`` of a ``k = steps``
     step :func:`imagine_batch` rollout from ``start_obs [B, S]`` (MBPO's branched rollouts; DHMBPO
@@ -466,7 +470,8 @@ def branched_states(
     Constant (no gradient flows through the draw)."""
     chex.assert_rank(start_obs, 2)
     k_roll, k_pick = jax.random.split(key)
-    rollout = imagine_batch(start_obs, steps, k_roll, policy_sample=policy_sample, model_step=model_step)
+    rollout = imagine_batch(start_obs, steps, k_roll, policy_sample=policy_sample, model_step=model_step,
+                            unroll=unroll)
     # [k, B], s~_1..s~_k: a product of continuations in [0, 1] only falls, so this is a prefix.
     alive = jnp.cumprod(rollout["continuations"], axis=0) >= 0.5
     eligible = 1 + jnp.sum(alive, axis=0)  # [B]: s~_0..s~_{n-1} are eligible
@@ -497,6 +502,7 @@ def pathwise_actor_loss(
     policy_sample: Callable,
     model_step: Callable,
     terminal_value: Callable,
+    unroll: bool = False,
 ) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
     """The H-step pathwise objective through the model, negated for descent:
 
@@ -510,7 +516,7 @@ def pathwise_actor_loss(
     the model and the values are fixed closures). Returns ``(loss, (objective [B], log_prob_0 [B]))``."""
     chex.assert_rank(start_obs, 2)
     rollout = imagine_batch(start_obs, horizon, key, policy_sample=lambda o, k: policy_sample(policy_params, o, k),
-                            model_step=model_step)
+                            model_step=model_step, unroll=unroll)
     if lam is None:  # only s~_H is bootstrapped: the value of the earlier states is not computed
         soft_rewards = rollout["rewards"] - alpha * rollout["log_probs"][:-1]
         discounts = discount * rollout["continuations"]
@@ -534,12 +540,14 @@ def imagined_value_targets(
     policy_sample: Callable,
     model_step: Callable,
     bootstrap_value: Callable,
+    unroll: bool = False,
 ) -> jax.Array:
     """``[B]`` targets of V: eqs. 4.9-4.10 generalised. From real ``start_obs`` imagine ``n_step``
     steps with the (current) policy and the model; the ``i``-step returns use soft rewards, the
     continuation-masked discounts ``gamma c_j`` and ``bootstrap_value(states [n, B, S]) [n, B]``
     (the target V of ``s~_1..s~_n``); their lambda-return (:func:`lambda_weighted`). Constant."""
-    rollout = imagine_batch(start_obs, n_step, key, policy_sample=policy_sample, model_step=model_step)
+    rollout = imagine_batch(start_obs, n_step, key, policy_sample=policy_sample, model_step=model_step,
+                            unroll=unroll)
     returns = soft_i_step_returns(rollout, bootstrap_value(rollout["states"][1:]), alpha, discount)
     return sg(lambda_weighted(returns, lam))
 
@@ -557,6 +565,7 @@ def imagined_q_targets(
     policy_sample: Callable,
     model_step: Callable,
     bootstrap_q: Callable,
+    unroll: bool = False,
 ) -> jax.Array:
     """``[B]`` targets of Q for real transitions: ``y = r + gamma (1 - terminated) G(s')`` where
     ``G(s')`` is the lambda-return (weights ``lam^i``, ``i = 0..n-1``) of the ``i``-step soft
@@ -564,7 +573,8 @@ def imagined_q_targets(
     ``bootstrap_q(states, actions) - alpha log pi``. ``n_step = 1`` is SAC's target
     ``r + gamma (1 - d) (Q'(s', a') - alpha log pi(a'|s'))``. Constant."""
     chex.assert_rank([reward, next_obs, terminated], [1, 2, 1])
-    rollout = imagine_batch(next_obs, n_step - 1, key, policy_sample=policy_sample, model_step=model_step)
+    rollout = imagine_batch(next_obs, n_step - 1, key, policy_sample=policy_sample, model_step=model_step,
+                            unroll=unroll)
     soft_q = bootstrap_q(rollout["states"], rollout["actions"]) - alpha * rollout["log_probs"]  # [n, B]
     if n_step > 1:
         later = soft_i_step_returns(rollout, soft_q[1:], alpha, discount)

@@ -519,3 +519,34 @@ def test_branching_is_validated_and_off_by_default():
     with pytest.raises(ValueError, match="Config.branch_steps=.*algo='mbac' only"):
         Config(algo="sac", branch_steps=3)
     assert Config.preset("pendulum-v1", algo="sac").branch_steps == 0
+
+
+def test_an_unrolled_imagination_computes_the_rolled_scans_update():
+    """unroll_imagination=True runs the same update as one program per imagined step: every
+    learner after an update (with branching and imagined rows too) equals the rolled scan's to
+    float32 rounding; a rollout of horizon 0 (n_step=1's Q target) too."""
+    def after(unroll, **kw):
+        agent = make_agent(Config(**{**TINY, "unroll_imagination": unroll, **kw}), 3, [-2.0], [2.0])
+        state, replay = _fill(agent)
+        new, _, metrics = jax.jit(agent.update_once)(state, replay, jax.random.PRNGKey(1))
+        return new, metrics
+
+    kw = dict(horizon=3, branch_steps=2, critic_imagined_fraction=0.5)
+    (rolled, m_rolled), (unrolled, m_unrolled) = after(False, **kw), after(True, **kw)
+    for a, b in zip(jax.tree.leaves(rolled), jax.tree.leaves(unrolled)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=2e-6)
+    for k in m_rolled:
+        np.testing.assert_allclose(float(m_rolled[k]), float(m_unrolled[k]), rtol=2e-5, atol=2e-6)
+    policy = lambda o, k: (jnp.tanh(o[:, :1]), jnp.zeros(o.shape[0]))  # noqa: E731
+    model = lambda o, a, k: (0.9 * o + 0.1 * a, jnp.sum(o, -1), jnp.ones(o.shape[0]))  # noqa: E731
+    start = jnp.arange(12.0).reshape(4, 3) / 10
+    for horizon in (0, 1, 3):
+        rolled, unrolled = (losses.imagine_batch(start, horizon, jax.random.PRNGKey(0), policy_sample=policy,
+                                                 model_step=model, unroll=u) for u in (False, True))
+        for k in rolled:
+            np.testing.assert_allclose(rolled[k], unrolled[k], rtol=1e-6)
+    with pytest.raises(ValueError, match="Config.unroll_imagination=.*True or False"):
+        Config(algo="mbac", unroll_imagination=1)
+    with pytest.raises(ValueError, match="Config.unroll_imagination=.*algo='mbac' only"):
+        Config(algo="sac", unroll_imagination=True)
+    assert Config.preset("halfcheetah-v5", algo="sac").unroll_imagination is False

@@ -215,7 +215,8 @@ class MBAC(AgentBase):
         starts = b.obs  # the actor's start states
         if c.branch_steps:
             starts = losses.branched_states(b.obs, c.branch_steps, jax.random.fold_in(key, 7),
-                                            policy_sample=current_policy, model_step=model_step)
+                                            policy_sample=current_policy, model_step=model_step,
+                                            unroll=c.unroll_imagination)
         if c.value_kind == "q" and c.disagreement_bonus:
             # The real transitions' optimism, as the imagined rewards carry it.
             bonus = self.model.bonus(jax.lax.stop_gradient(model.params), model.normalizer, b.obs, b.action)
@@ -225,12 +226,13 @@ class MBAC(AgentBase):
         if c.value_kind == "q":
             targets = losses.imagined_q_targets(
                 b.reward, b.next_obs, b.terminated, c.n_step, c.lam, alpha, c.discount, k_target,
-                policy_sample=current_policy, model_step=model_step,
+                policy_sample=current_policy, model_step=model_step, unroll=c.unroll_imagination,
                 bootstrap_q=lambda s, a: self.pair_value(target_critic(s, a), k_pair))
         else:
             targets = losses.imagined_value_targets(
                 b.obs, c.n_step, c.lam, alpha, c.discount, k_target, policy_sample=current_policy,
-                model_step=model_step, bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair))
+                model_step=model_step, unroll=c.unroll_imagination,
+                bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair))
         (critic_loss, _), grads = jax.value_and_grad(losses.ensemble_regression_loss, has_aux=True)(
             state.critic.params, lambda p: self.critic_values(p, b.obs, b.action), targets)
         critic = gradient_step(state.critic, clip_members(grads, c.grad_clip), opts["critic"])
@@ -243,7 +245,7 @@ class MBAC(AgentBase):
 
         (policy_loss, (objective, log_prob)), grads = jax.value_and_grad(
             partial(losses.pathwise_actor_loss, policy_sample=self.policy_sample, model_step=model_step,
-                    terminal_value=terminal_value), has_aux=True
+                    terminal_value=terminal_value, unroll=c.unroll_imagination), has_aux=True
         )(state.policy.params, starts, jax.lax.stop_gradient(alpha), c.discount, c.horizon, k_actor, c.actor_lambda)
         policy = gradient_step(state.policy, grads, opts["policy"])
 
