@@ -112,6 +112,19 @@ def machine_info() -> dict[str, Any]:
     return info
 
 
+def env_spec(config):
+    """The :class:`~dmlac_jax.envs.base.EnvSpec` of ``config.env`` (a pure-JAX, Brax or Gymnasium env)."""
+    from dmlac_jax.envs import GymnasiumEnv, is_gymnasium_id, make_env
+
+    if is_gymnasium_id(config.env):
+        env = GymnasiumEnv(config.env, seed=0)
+        try:
+            return env.spec
+        finally:
+            env.close()
+    return make_env(config.env, reacher_target=config.reacher_target).spec
+
+
 def command_line(script: str, argv: list[str] | None = None) -> str:
     """The shell line that runs ``script`` (its path from the repository root) with ``argv``
     (``None``: this process's own arguments), as the scripts record it beside their output."""

@@ -337,7 +337,8 @@ def analyse_hlo_variant(name: str, overrides: dict[str, Any], args) -> dict[str,
 
     _, _, preset = name.partition("-")
     config = Config.preset(preset or "pendulum-v1", **overrides)
-    obs_dim, action_dim = ENV_DIMS.get(config.env, (3, 1))
+    spec = C.env_spec(config)
+    obs_dim, action_dim = spec.obs_dim, spec.action_dim
     u = config.updates_per_step
     _, compiled, state, replay, compile_s = build_update(config, obs_dim, action_dim, 1, 1)
     records = hlo_matmuls(compiled.as_text(), per=u)

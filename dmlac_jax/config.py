@@ -172,9 +172,9 @@ class Config:
     # (a policy sample at a branched state; next state, reward, continuation from the model).
     branch_steps: int = 0
     critic_imagined_fraction: float = 0.0
-    # Unroll the imagined rollouts' lax.scan (mbac): the same computation as one program per step,
-    # which XLA:CPU runs faster at short horizons (docs/PERFORMANCE.md); sums are then taken in
-    # another order, so results differ from the rolled scan's in the last bits.
+    # Unroll the imagined rollouts' lax.scan (mbac): the same computation without the scan's
+    # stacked activations (faster on CPU at halfcheetah-v5's sizes: docs/PERFORMANCE.md); sums are
+    # then taken in another order, so results differ from the rolled scan's in the last bits.
     unroll_imagination: bool = False
 
     # Stabilisers. layer_norm: LayerNorm before every hidden activation of the critics (SAC, mbac)

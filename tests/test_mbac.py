@@ -532,6 +532,11 @@ def test_an_unrolled_imagination_computes_the_rolled_scans_update():
         return new, metrics
 
     kw = dict(horizon=3, branch_steps=2, critic_imagined_fraction=0.5)
+    for unroll in (False, True):  # the setting reaches the actor's scan over its 3 steps
+        agent = make_agent(Config(**{**TINY, "unroll_imagination": unroll, **kw}), 3, [-2.0], [2.0])
+        state, replay = _fill(agent, 40)
+        jaxpr = str(jax.make_jaxpr(agent.update_once)(state, replay, jax.random.PRNGKey(1)))
+        assert ("unroll=3" in jaxpr) == unroll and "unroll=1" in jaxpr  # n_step=2: a 1-step scan
     (rolled, m_rolled), (unrolled, m_unrolled) = after(False, **kw), after(True, **kw)
     for a, b in zip(jax.tree.leaves(rolled), jax.tree.leaves(unrolled)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=2e-6)
@@ -545,8 +550,10 @@ def test_an_unrolled_imagination_computes_the_rolled_scans_update():
                                                  model_step=model, unroll=u) for u in (False, True))
         for k in rolled:
             np.testing.assert_allclose(rolled[k], unrolled[k], rtol=1e-6)
+    jaxpr = str(jax.make_jaxpr(lambda o: losses.imagine_batch(o, 3, jax.random.PRNGKey(0), policy_sample=policy,
+                                                               model_step=model, unroll=True))(start))
+    assert "unroll=3" in jaxpr
     with pytest.raises(ValueError, match="Config.unroll_imagination=.*True or False"):
         Config(algo="mbac", unroll_imagination=1)
     with pytest.raises(ValueError, match="Config.unroll_imagination=.*algo='mbac' only"):
         Config(algo="sac", unroll_imagination=True)
-    assert Config.preset("halfcheetah-v5", algo="sac").unroll_imagination is False

@@ -344,6 +344,8 @@ def test_ablations_compare_a_variant_with_the_preset_on_its_seeds_and_the_contro
     _fake_group(tmp_path / "abl" / "short", "mbac", list(range(100, 105)), variant[:, :1].tolist(), step=(1000,))
     short = ablations.load_rows("pendulum-v1", ["short"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
     assert short["preset"]["step"] == [1000]  # the preset's curve up to the variant's last step
+    table = ablations.markdown(ablations.compare(short, reps=50, ceiling=None, task="pendulum-v1"))
+    assert "| 1.0 min (for 2,000 steps) |" in table and "| short |" in table
     np.testing.assert_array_equal(short["preset"]["returns"], preset[:5, :1])
     with pytest.raises(SystemExit, match="evaluated at different steps"):
         ablations.load_rows("pendulum-v1", ["u10", "short"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
@@ -562,6 +564,26 @@ def test_an_algorithm_with_fewer_seeds_so_far_is_listed_apart_not_compared(tmp_p
     summary = json.loads((tmp_path / "pendulum-v1" / "summary.json").read_text())
     assert summary["under_way"]["mbac"] == {"seeds": [100], "returns": [[-150.4, -120.6]]}
     assert "mbac" not in summary["iqm"]
+    moved = report.load_task(str(tmp_path / "pendulum-v1"))
+    moved["mbac"]["groups"][0]["places"] = [3]  # as if seed 100 had run at place 3
+    assert "| sac (other episodes) | 100 |" in " ".join(report.under_way_lines({"mbac": moved["mbac"]}, compared))
+    with pytest.raises(SystemExit, match="mbac .under way. evaluated at steps"):
+        report.under_way_lines({"mbac": {**under["mbac"], "step": [1000]}}, compared)
     _fake_group(tmp_path, "mbac", [99], [[-150.0, -120.0]])  # a seed the others lack: compared on seed 100
     compared, under = report.split_under_way(report.load_task(str(tmp_path / "pendulum-v1")))
     assert not under and report.common_seeds(compared)["sac"]["seeds"] == [100]
+
+
+def test_update_ab_names_operation_kinds_and_refuses_states_it_cannot_compare():
+    import update_ab  # benchmarks/ is on the path
+
+    assert update_ab.operation_kind("copy.624") == "copy"
+    assert update_ab.operation_kind("atan2.3") == "atan2" and update_ab.operation_kind("ynn_fusion") == "ynn_fusion"
+    assert update_ab.operation_kind("ThunkExecutor::Execute") is None
+    assert update_ab.operation_kind("$api.py:2479 block_until_ready") is None
+    a = {"w": np.zeros((2, 3)), "b": np.ones(3)}
+    assert update_ab.largest_difference(a, {"w": np.zeros((2, 3)) + 0.5, "b": np.ones(3) - 2.0}) == 2.0
+    with pytest.raises(SystemExit, match="differ in shape"):
+        update_ab.largest_difference(a, {"w": np.zeros((2, 4)), "b": np.ones(3)})
+    with pytest.raises(SystemExit, match="differ in structure"):
+        update_ab.largest_difference(a, {"w": np.zeros((2, 3))})

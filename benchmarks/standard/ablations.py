@@ -75,7 +75,8 @@ def load_rows(task: str, variants: list[str], algo: str, ablations: str, baselin
     if preset["step"][:len(steps)] != steps:
         raise SystemExit(f"the variants evaluated at steps {steps}, the preset at {preset['step']}")
     preset = {**preset, "seeds": seeds, "step": steps, "returns": preset["returns"][keep][:, :len(steps)],
-              "groups": groups}  # a shorter variant meets the preset's curve up to its own last step
+              "groups": groups, "budget": preset["step"][-1]}  # a shorter variant meets the preset's curve
+                                                                # up to its own last step
     places = seed_places(preset)
     for name, run in rows.items():
         theirs = seed_places(run)
@@ -110,7 +111,7 @@ def compare(rows: dict[str, dict], reps: int, ceiling: dict | None, task: str, s
         row = {"iqm": stats["iqm"][name], "iqm_ci": stats["iqm_ci"][name], "min": stats["min"][name],
                "wall_seconds": sum(g["wall_seconds"] for g in run["groups"]),
                "updates_per_second": [g["updates_per_second"] for g in run["groups"]],
-               "commands": run["commands"]}
+               "commands": run["commands"], "budget": run.get("budget", run["step"][-1])}
         if task in report.TARGETS:
             row["target_met"], row["target"] = report.TARGETS[task][1](steps, run["returns"], np.asarray(row["iqm"]))
         row["final_per_seed"] = run["returns"][:, -1].tolist()
@@ -128,13 +129,13 @@ def compare(rows: dict[str, dict], reps: int, ceiling: dict | None, task: str, s
     return out
 
 
-def _number(x: float, scale: float) -> str:
-    """``x`` to whole units on a task whose returns reach hundreds, to tenths below."""
-    return f"{x:.0f}" if scale >= 100 else f"{x:.1f}"
-
-
 def markdown(summary: dict) -> str:
+    number = sibling("report").format_return
     steps = summary["step"]
+
+    def budget(row: dict) -> str:  # the wall time of a run longer than the rows compared
+        return "" if row["budget"] == steps[-1] else f" (for {row['budget']:,} steps)"
+
     scale = max(abs(v) for r in summary["rows"].values() for v in r["iqm"])
     ceiling = "ceiling_iqm" in summary
     lines = ["| variant | " + " | ".join(f"{s:,}" for s in steps)
@@ -143,12 +144,12 @@ def markdown(summary: dict) -> str:
     if ceiling:
         lines.append("| controller | " + " | ".join(f"{v:.1f}" for v in summary["ceiling_iqm"]) + " | 0 | | |")
     for name, row in summary["rows"].items():
-        cells = [f"{_number(m, scale)} [{_number(lo, scale)}, {_number(hi, scale)}]"
+        cells = [f"{number(m, scale)} [{number(lo, scale)}, {number(hi, scale)}]"
                  for m, (lo, hi) in zip(row["iqm"], row["iqm_ci"])]
         gap = row.get("mean_gap_to_ceiling_from_3000")
         ups = ", ".join(f"{u:.1f}" for u in row["updates_per_second"] if u)
         lines.append(f"| {name} | " + " | ".join(cells) + (f" | {'-' if gap is None else f'{gap:.1f}'}" if ceiling else "")
-                     + f" | {row['wall_seconds'] / 60:.1f} min | {ups} |")
+                     + f" | {row['wall_seconds'] / 60:.1f} min{budget(row)} | {ups} |")
     poi = [(n, r["probability_of_improvement_over_preset"]) for n, r in summary["rows"].items()
            if "probability_of_improvement_over_preset" in r]
     lines += ["", "P(variant > preset) per evaluation [95% CI]:", "",
@@ -161,7 +162,7 @@ def markdown(summary: dict) -> str:
     if "ceiling_final_per_set" in summary:
         lines.append("| controller (same episodes) | " + " | ".join(f"{v:.1f}" for v in summary["ceiling_final_per_set"]) + " |")
     for name, row in summary["rows"].items():
-        lines.append(f"| {name} | " + " | ".join(_number(v, scale) for v in row["final_per_seed"]) + " |")
+        lines.append(f"| {name} | " + " | ".join(number(v, scale) for v in row["final_per_seed"]) + " |")
     targets = [(n, r) for n, r in summary["rows"].items() if "target" in r]
     if targets:
         lines += ["", "| variant | the target's check on these seeds |", "|---|---|"]

@@ -255,7 +255,8 @@ def main(argv=None) -> int:
     compare = stored_runs(args.compare) if args.compare else {}
     for algo, run in compare.items():
         if max(run["offsets"]) >= args.sets:
-            raise SystemExit(f"{algo}'s groups have {max(run['offsets']) + 1} seeds, more than --sets {args.sets}")
+            raise SystemExit(f"{algo}'s seeds met episode sets up to place {max(run['offsets'])}, "
+                             f"beyond --sets {args.sets}")
     summary = {"grid": [n_theta, n_speed], "actions": args.actions, "lookahead": args.lookahead,
                "discount": args.discount,
                "sets": args.sets, "episodes": args.episodes, "target": args.target,

@@ -63,7 +63,8 @@ def load_task(task_dir: str) -> dict[str, dict]:
 def split_under_way(runs: dict[str, dict]) -> tuple[dict[str, dict], dict[str, dict]]:
     """``(compared, under_way)``. An algorithm is under way while its seeds are a strict subset
     of the seeds every other compared algorithm ran (fewest seeds first): comparing on the common
-    seeds would shrink everyone to its seeds, so it is left out and listed apart."""
+    seeds would shrink everyone to its seeds, so it is left out and listed apart. Several can be:
+    with seeds {100}, {100, 101} and 100-104, only the last is compared."""
     compared, under = dict(runs), {}
     for algo in sorted(runs, key=lambda k: len(runs[k]["seeds"])):
         others = [set(a["seeds"]) for k, a in compared.items() if k != algo]
@@ -72,22 +73,38 @@ def split_under_way(runs: dict[str, dict]) -> tuple[dict[str, dict], dict[str, d
     return compared, under
 
 
+def format_return(x: float, scale: float) -> str:
+    """``x`` to whole units on a task whose returns reach hundreds, to tenths below."""
+    return f"{x:.0f}" if scale >= 100 else f"{x:.1f}"
+
+
+def _places(run: dict) -> dict[int, int]:
+    return {seed: p for g in run["groups"] for seed, p in zip(g["seeds"], g["places"])}
+
+
 def under_way_lines(under_way: dict[str, dict], compared: dict[str, dict]) -> list[str]:
     """A table of each under-way algorithm's per-seed evaluation returns, beside the compared
-    algorithms' returns on the same seeds (the same evaluation episodes)."""
+    algorithms' returns on the same seeds; a row whose seed met other evaluation episodes (another
+    place) than the under-way seed is marked."""
     if not under_way:
         return []
     steps = next(iter(compared.values()))["step"]
+    scale = max(float(np.max(np.abs(a["returns"]))) for a in [*compared.values(), *under_way.values()])
     lines = ["Under way, so not in the comparison above (fewer seeds so far than the other algorithms): "
              "each seed's mean evaluation return, beside the compared algorithms' on the same seeds:", "",
              "| algorithm | seed | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 2)]
     for algo, a in under_way.items():
+        if a["step"] != steps:
+            raise SystemExit(f"{algo} (under way) evaluated at steps {a['step']}, the compared algorithms at {steps}")
+        place = _places(a)
         for i, seed in enumerate(a["seeds"]):
-            rows = [(algo, a["returns"][i])] + [(other, c["returns"][c["seeds"].index(seed)])
-                                                for other, c in compared.items() if seed in c["seeds"]]
+            rows = [(algo, a["returns"][i])]
+            for other, c in compared.items():
+                if seed in c["seeds"]:
+                    moved = _places(c)[seed] != place[seed]
+                    rows.append((other + (" (other episodes)" if moved else ""), c["returns"][c["seeds"].index(seed)]))
             for name, r in rows:
-                cells = [f"{x:.0f}" for x in r[:len(steps)]] + ["-"] * (len(steps) - len(r))
-                lines.append(f"| {name} | {seed} | " + " | ".join(cells) + " |")
+                lines.append(f"| {name} | {seed} | " + " | ".join(format_return(x, scale) for x in r) + " |")
     return ["", *lines]
 
 

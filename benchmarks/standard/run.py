@@ -143,7 +143,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--group", type=int, default=5, help="seeds in one train call")
     p.add_argument("--eval-group", type=int, metavar="N",
                    help="evaluate every seed on the episodes it meets in groups of N seeds (a multiple "
-                        "of --group; default --group): seed --seed + j meets set j %% N")
+                        "of --group; default --group): seed --seed + j meets set j %% N, so --seed must be "
+                        "the first seed of the groups of N matched")
     p.add_argument("--steps", type=int, help="total environment steps (default: the preset's)")
     p.add_argument("--eval-every", type=int)
     p.add_argument("--eval-episodes", type=int)

@@ -17,8 +17,8 @@ evaluation of the protocol does, and taking rliable's IQM over the seeds, ``--re
 the IQM's spread that comes from the evaluation's start states alone, with the policies fixed;
 with ``--target``, the probability that one evaluation reaches it and that every evaluation of the
 protocol (from its target step on) does. With ``--par-steps``, every final policy of every
-algorithm also plays the very episodes of the protocol's evaluations at those steps (seed ``i`` of
-a group meets env seed 10,000 + t + i at step t): the IQM over those sets of the median policy and
+algorithm also plays the very episodes of the protocol's evaluations at those steps (the seed at
+place ``p`` meets env seed 10,000 + t + p at step t): the IQM over those sets of the median policy and
 of the best policy per set is what the start states of that evaluation allow. Prints a line per
 algorithm (and step) and writes (or updates) ``<task>/spread.json``.
 """
@@ -56,21 +56,22 @@ def finished_results(task_dir: str, algo: str) -> list:
 
 def evaluation_par(results: list, step: int, episodes: int) -> np.ndarray:
     """``[policies, sets]``: every final policy of ``results`` on each of the evaluation at
-    ``step``'s episode sets (set ``i``: env seed ``EVAL_SEED_BASE + step + i``, what seed ``i`` of
-    a group meets there), ``episodes`` episodes each."""
+    ``step``'s episode sets, ``episodes`` episodes each. The sets are the places the groups'
+    seeds held (set ``p``: env seed ``EVAL_SEED_BASE + step + p``, what the seed at place ``p``
+    met there; seed ``i`` of a group sits at place ``eval_seed_offset + i``), in order."""
     import jax
 
     from dmlac_jax.config import eval_env_id
     from dmlac_jax.evaluation import evaluate_policy
     from dmlac_jax.training.recorder import EVAL_SEED_BASE
 
+    places = sorted({r.config.eval_seed_offset + i for r in results for i in range(r.config.num_seeds)})
     rows = []
     for r in results:
-        n = r.config.num_seeds
-        for p in range(n):
-            same = jax.tree.map(lambda x: np.repeat(np.asarray(x)[p:p + 1], n, axis=0), r.agent)
+        for p in range(r.config.num_seeds):
+            same = jax.tree.map(lambda x: np.repeat(np.asarray(x)[p:p + 1], len(places), axis=0), r.agent)
             rows.append(evaluate_policy(r.config, same, r.obs_dim, r.action_low, eval_env_id(r.config), episodes,
-                                        seed=EVAL_SEED_BASE + step))
+                                        seed=EVAL_SEED_BASE + step, seed_offsets=places))
     return np.array(rows)
 
 
