@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     bad = [n for n in counts if n < 1 or args.seeds % n]
     if bad:
         p.error(f"--devices {bad} must be counts >= 1 that divide --seeds {args.seeds}")
-    record = {"command": "python benchmarks/host_devices.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+    record = {"command": C.command_line("benchmarks/host_devices.py", argv),
               "machine": C.machine_info(), "seeds": args.seeds, "runs": {}}
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     for task in args.tasks.split(","):

@@ -103,7 +103,7 @@ def main(argv=None) -> int:
 
     env = env_only(args.env, 5000)
     print(f"{args.env}: env.step alone {env['microseconds_per_step']:.0f} us per step", flush=True)
-    record = {"command": "python benchmarks/host_loop.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+    record = {"command": C.command_line("benchmarks/host_loop.py", argv),
               "machine": C.machine_info(), "env_only": env, "runs": {}}
     for u in (int(x) for x in args.updates.split(",")):
         rows = []

@@ -116,7 +116,7 @@ def main(argv=None) -> int:
         summary[key] = {"sweep": sweep, "separate": separate, "ratio": ratio}
         print(f"| {key.replace('_seconds', '')} (s) | {sweep:.1f} | {separate:.1f} | {ratio:.2f}x |")
     if args.json:
-        record = {"command": "python benchmarks/sweep.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        record = {"command": C.command_line("benchmarks/sweep.py", argv),
                   "machine": C.machine_info(),
                   "settings": vars(args), "runs": runs, "medians": summary}
         C.write_json(args.json, record)
