@@ -352,6 +352,13 @@ def test_ablations_compare_a_variant_with_the_preset_on_its_seeds_and_the_contro
     _fake_group(tmp_path / "abl" / "off", "mbac", list(range(100, 105)), variant[:, :1].tolist(), step=(1500,))
     with pytest.raises(SystemExit, match=r"variants evaluated at steps \[1500\], the preset at \[1000, 2000\]"):
         ablations.load_rows("pendulum-v1", ["off"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"))
+    picked = ablations.load_rows("pendulum-v1", ["u10"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"),
+                                 seeds=[101, 103])
+    np.testing.assert_array_equal(picked["u10"]["returns"], variant[[1, 3]])
+    np.testing.assert_array_equal(picked["preset"]["returns"], preset[[1, 3]])
+    with pytest.raises(SystemExit, match=r"u10 lacks the training seeds \[120\]"):
+        ablations.load_rows("pendulum-v1", ["u10"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"),
+                            seeds=[101, 120])
     _fake_group(tmp_path / "standard2", "mbac", list(range(95, 105)), preset.tolist())
     with pytest.raises(SystemExit, match=r"seeds \[100, 101, 102, 103, 104\] hold other places"):
         ablations.load_rows("pendulum-v1", ["u10"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard2"))

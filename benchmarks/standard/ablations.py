@@ -4,7 +4,7 @@
 Usage::
 
     python benchmarks/standard/ablations.py pendulum-v1 --variants pendulum-v1-u10,pendulum-v1-h1 \
-        [--algo mbac] [--ablations docs/ablations] [--baseline docs/standard] \
+        [--algo mbac] [--seeds 100,101] [--ablations docs/ablations] [--baseline docs/standard] \
         [--ceiling docs/standard/pendulum-v1/optimal.json] [--reps 2000] [--json out.json]
 
 A variant is a directory ``<ablations>/<variant>/<task>/<algo>/seeds-*/evals.json`` written by
@@ -45,9 +45,20 @@ def seed_places(run: dict) -> dict[int, int]:
     return {seed: place for group in run["groups"] for seed, place in zip(group["seeds"], group["places"])}
 
 
-def load_rows(task: str, variants: list[str], algo: str, ablations: str, baseline: str) -> dict[str, dict]:
+def only_seeds(run: dict, seeds: list[int], name: str) -> dict:
+    """``run`` (a ``report.load_task`` entry) cut down to the training ``seeds``."""
+    missing = sorted(set(seeds) - set(run["seeds"]))
+    if missing:
+        raise SystemExit(f"{name} lacks the training seeds {missing}")
+    keep = [run["seeds"].index(s) for s in seeds]
+    groups = [g for g in run["groups"] if set(seeds) & set(g["seeds"])]
+    return {**run, "seeds": list(seeds), "returns": run["returns"][keep], "groups": groups}
+
+
+def load_rows(task: str, variants: list[str], algo: str, ablations: str, baseline: str,
+              seeds: list[int] | None = None) -> dict[str, dict]:
     """``{PRESET: run, variant: run, ...}``, every run a ``report.load_task`` entry on the seeds
-    the variants ran (all the same), the preset's cut down to them."""
+    the variants ran (all the same; or only ``seeds``), the preset's cut down to them."""
     report = sibling("report")
     rows = {}
     for name in variants:
@@ -55,7 +66,7 @@ def load_rows(task: str, variants: list[str], algo: str, ablations: str, baselin
         if algo not in runs:
             raise SystemExit(f"{os.path.join(ablations, name, task)} holds no {algo!r} run "
                              f"(it has {sorted(runs) or 'none'})")
-        rows[name] = runs[algo]
+        rows[name] = runs[algo] if seeds is None else only_seeds(runs[algo], sorted(seeds), name)
     seeds = {tuple(r["seeds"]) for r in rows.values()}
     if len(seeds) != 1:
         raise SystemExit(f"the variants ran different training seeds: {sorted(seeds)}")
@@ -67,16 +78,11 @@ def load_rows(task: str, variants: list[str], algo: str, ablations: str, baselin
     preset = report.load_task(os.path.join(baseline, task)).get(algo)
     if preset is None:
         raise SystemExit(f"{os.path.join(baseline, task)} holds no {algo!r} run to compare with")
-    missing = sorted(set(seeds) - set(preset["seeds"]))
-    if missing:
-        raise SystemExit(f"the preset run lacks the variants' training seeds {missing}")
-    keep = [preset["seeds"].index(s) for s in seeds]
-    groups = [g for g in preset["groups"] if set(seeds) & set(g["seeds"])]
     if preset["step"][:len(steps)] != steps:
         raise SystemExit(f"the variants evaluated at steps {steps}, the preset at {preset['step']}")
-    preset = {**preset, "seeds": seeds, "step": steps, "returns": preset["returns"][keep][:, :len(steps)],
-              "groups": groups, "budget": preset["step"][-1]}  # a shorter variant meets the preset's curve
-                                                                # up to its own last step
+    preset = only_seeds(preset, seeds, "the preset run")
+    # a shorter variant meets the preset's curve up to its own last step
+    preset = {**preset, "step": steps, "returns": preset["returns"][:, :len(steps)], "budget": preset["step"][-1]}
     places = seed_places(preset)
     for name, run in rows.items():
         theirs = seed_places(run)
@@ -178,13 +184,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ablations", default=os.path.join(_ROOT, "docs", "ablations"))
     p.add_argument("--baseline", default=os.path.join(_ROOT, "docs", "standard"))
     p.add_argument("--ceiling", default=None, help="pendulum_optimal.py's json: the controller beside")
+    p.add_argument("--seeds", default=None, help="comma-separated training seeds to compare (default: the variants')")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
     if not variants:
         raise SystemExit("--variants names no directory")
-    rows = load_rows(args.task, variants, args.algo, args.ablations, args.baseline)
+    try:
+        seeds = None if args.seeds is None else [int(x) for x in args.seeds.split(",") if x]
+    except ValueError:
+        raise SystemExit(f"--seeds must be comma-separated integers, got {args.seeds!r}") from None
+    rows = load_rows(args.task, variants, args.algo, args.ablations, args.baseline, seeds)
     ceiling = None
     if args.ceiling:
         with open(args.ceiling) as f:
