@@ -446,7 +446,7 @@ def imagine_batch(
 
     keys = jax.random.split(key, horizon + 1)
     last_obs, (states, actions, log_probs, rewards, conts) = jax.lax.scan(
-        step, start_obs, keys[:horizon], unroll=max(horizon, 1) if unroll else 1)
+        step, start_obs, keys[:horizon], unroll=unroll)
     last_action, last_log_prob = policy_sample(last_obs, keys[horizon])
     return {"states": jnp.concatenate([states, last_obs[None]]),
             "actions": jnp.concatenate([actions, last_action[None]]),

@@ -40,21 +40,6 @@ from _siblings import load as sibling  # noqa: E402
 PRESET = "preset"
 
 
-def seed_places(run: dict) -> dict[int, int]:
-    """``{training seed: its place}`` of a ``report.load_task`` run (the episode set it met)."""
-    return {seed: place for group in run["groups"] for seed, place in zip(group["seeds"], group["places"])}
-
-
-def only_seeds(run: dict, seeds: list[int], name: str) -> dict:
-    """``run`` (a ``report.load_task`` entry) cut down to the training ``seeds``."""
-    missing = sorted(set(seeds) - set(run["seeds"]))
-    if missing:
-        raise SystemExit(f"{name} lacks the training seeds {missing}")
-    keep = [run["seeds"].index(s) for s in seeds]
-    groups = [g for g in run["groups"] if set(seeds) & set(g["seeds"])]
-    return {**run, "seeds": list(seeds), "returns": run["returns"][keep], "groups": groups}
-
-
 def load_rows(task: str, variants: list[str], algo: str, ablations: str, baseline: str,
               seeds: list[int] | None = None) -> dict[str, dict]:
     """``{PRESET: run, variant: run, ...}``, every run a ``report.load_task`` entry on the seeds
@@ -66,7 +51,7 @@ def load_rows(task: str, variants: list[str], algo: str, ablations: str, baselin
         if algo not in runs:
             raise SystemExit(f"{os.path.join(ablations, name, task)} holds no {algo!r} run "
                              f"(it has {sorted(runs) or 'none'})")
-        rows[name] = runs[algo] if seeds is None else only_seeds(runs[algo], sorted(seeds), name)
+        rows[name] = runs[algo] if seeds is None else report.only_seeds(runs[algo], sorted(seeds), name)
     seeds = {tuple(r["seeds"]) for r in rows.values()}
     if len(seeds) != 1:
         raise SystemExit(f"the variants ran different training seeds: {sorted(seeds)}")
@@ -80,12 +65,12 @@ def load_rows(task: str, variants: list[str], algo: str, ablations: str, baselin
         raise SystemExit(f"{os.path.join(baseline, task)} holds no {algo!r} run to compare with")
     if preset["step"][:len(steps)] != steps:
         raise SystemExit(f"the variants evaluated at steps {steps}, the preset at {preset['step']}")
-    preset = only_seeds(preset, seeds, "the preset run")
+    preset = report.only_seeds(preset, seeds, "the preset run")
     # a shorter variant meets the preset's curve up to its own last step
     preset = {**preset, "step": steps, "returns": preset["returns"][:, :len(steps)], "budget": preset["step"][-1]}
-    places = seed_places(preset)
+    places = report.seed_places(preset)
     for name, run in rows.items():
-        theirs = seed_places(run)
+        theirs = report.seed_places(run)
         moved = [s for s in seeds if theirs[s] != places[s]]
         if moved:
             raise SystemExit(f"{name}: seeds {moved} hold other places in their groups than in the "
@@ -110,7 +95,7 @@ def compare(rows: dict[str, dict], reps: int, ceiling: dict | None, task: str, s
     steps = rows[PRESET]["step"]
     out = {"step": steps, "seeds": rows[PRESET]["seeds"], "rows": {}}
     np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
-    places = [seed_places(rows[PRESET])[s] for s in rows[PRESET]["seeds"]]
+    places = [report.seed_places(rows[PRESET])[s] for s in rows[PRESET]["seeds"]]
     cap = ceiling_rows(ceiling, places, steps) if ceiling else None
     late = np.asarray(steps) >= 3000
     for name, run in rows.items():

@@ -191,8 +191,9 @@ def stored_runs(task_dir: str) -> dict[str, dict]:
     ``task_dir`` (read by ``report.load_task``): each seed's place in its group (the episode set it
     met: env seed 10,000 + t + offset) and its evaluation returns."""
     out = {}
-    for algo, run in sibling("report").load_task(task_dir).items():
-        place = {seed: p for group in run["groups"] for seed, p in zip(group["seeds"], group["places"])}
+    report = sibling("report")
+    for algo, run in report.load_task(task_dir).items():
+        place = report.seed_places(run)
         out[algo] = {"offsets": [place[seed] for seed in run["seeds"]],
                      "returns": {str(step): run["returns"][:, k] for k, step in enumerate(run["step"])}}
     return out

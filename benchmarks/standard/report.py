@@ -47,7 +47,7 @@ def load_task(task_dir: str) -> dict[str, dict]:
         a["step"] = g["step"]
         a["seeds"] += g["seeds"]
         a["returns"] += g["returns"]
-        offset = (g.get("config") or {}).get("eval_seed_offset", 0)  # seed i met env seed 10,000 + t + offset + i
+        offset = (g.get("config") or {}).get("eval_seed_offset", 0)  # seed i: env seed 10,000 + t + offset + i
         a["groups"].append({"seeds": g["seeds"], "places": [offset + i for i in range(len(g["seeds"]))],
                             "wall_seconds": g["wall_seconds"], "updates_per_second": g["updates_per_second"],
                             "devices": g.get("devices")})
@@ -78,8 +78,20 @@ def format_return(x: float, scale: float) -> str:
     return f"{x:.0f}" if scale >= 100 else f"{x:.1f}"
 
 
-def _places(run: dict) -> dict[int, int]:
+def seed_places(run: dict) -> dict[int, int]:
+    """``{training seed: its place}`` of a :func:`load_task` run (the episode set it met)."""
     return {seed: p for g in run["groups"] for seed, p in zip(g["seeds"], g["places"])}
+
+
+def only_seeds(run: dict, seeds: list[int], name: str = "the run") -> dict:
+    """A :func:`load_task` run cut down to the training ``seeds`` (in that order) and the groups
+    that ran them; ``name`` lacking one of them is an error."""
+    missing = sorted(set(seeds) - set(run["seeds"]))
+    if missing:
+        raise SystemExit(f"{name} lacks the training seeds {missing}")
+    keep = [run["seeds"].index(s) for s in seeds]
+    groups = [g for g in run["groups"] if set(seeds) & set(g["seeds"])]
+    return {**run, "seeds": list(seeds), "returns": run["returns"][keep], "groups": groups}
 
 
 def under_way_lines(under_way: dict[str, dict], compared: dict[str, dict]) -> list[str]:
@@ -96,12 +108,12 @@ def under_way_lines(under_way: dict[str, dict], compared: dict[str, dict]) -> li
     for algo, a in under_way.items():
         if a["step"] != steps:
             raise SystemExit(f"{algo} (under way) evaluated at steps {a['step']}, the compared algorithms at {steps}")
-        place = _places(a)
+        place = seed_places(a)
         for i, seed in enumerate(a["seeds"]):
             rows = [(algo, a["returns"][i])]
             for other, c in compared.items():
                 if seed in c["seeds"]:
-                    moved = _places(c)[seed] != place[seed]
+                    moved = seed_places(c)[seed] != place[seed]
                     rows.append((other + (" (other episodes)" if moved else ""), c["returns"][c["seeds"].index(seed)]))
             for name, r in rows:
                 lines.append(f"| {name} | {seed} | " + " | ".join(format_return(x, scale) for x in r) + " |")
@@ -110,13 +122,8 @@ def under_way_lines(under_way: dict[str, dict], compared: dict[str, dict]) -> li
 
 def common_seeds(runs: dict[str, dict]) -> dict[str, dict]:
     """Every algorithm restricted to the training seeds all of them ran."""
-    shared = set.intersection(*(set(a["seeds"]) for a in runs.values()))
-    out = {}
-    for algo, a in runs.items():
-        keep = [i for i, s in enumerate(a["seeds"]) if s in shared]
-        groups = [g for g in a["groups"] if shared.intersection(g["seeds"])]  # the groups that ran them
-        out[algo] = {**a, "seeds": [a["seeds"][i] for i in keep], "returns": a["returns"][keep], "groups": groups}
-    return out
+    shared = sorted(set.intersection(*(set(a["seeds"]) for a in runs.values())))
+    return {algo: only_seeds(a, shared) for algo, a in runs.items()}
 
 
 def _pendulum_target(step, returns, iqm):

@@ -5,8 +5,9 @@ the deterministic policy evaluated in the real Gymnasium environment every ``eva
 Usage::
 
     python benchmarks/standard/run.py TASK [--algos mbac,sac,ddpg] [--seeds 10] [--seed 0]
-                                      [--group 5] [--eval-group N] [--steps N] [--eval-every N] [--eval-episodes 10]
-                                      [--set field=value ...] [--out-root DIR] [--force]
+                                      [--group 5] [--eval-group N] [--steps N] [--eval-every N]
+                                      [--eval-episodes 10] [--set field=value ...] [--out-root DIR]
+                                      [--force]
 
 ``TASK`` is a standard preset: ``pendulum-v1``, ``mountaincar-v0``, ``reacher-v5`` or
 ``halfcheetah-v5``. Every algorithm runs on the same training seeds ``seed .. seed + seeds - 1``,

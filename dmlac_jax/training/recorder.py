@@ -19,7 +19,8 @@ from dmlac_jax.training.sharding import fetch
 from dmlac_jax.training.state import EnvironmentFailed, Learner, StepLog, TrainingDiverged, TrainResult
 from dmlac_jax.training.tensorboard import TensorBoardLog
 
-EVAL_SEED_BASE = 10_000  # the evaluation after step t seeds seed i's episodes from EVAL_SEED_BASE + t + i (+ eval_seed_offset)
+# The evaluation after step t seeds seed i's episodes from EVAL_SEED_BASE + t + i + eval_seed_offset.
+EVAL_SEED_BASE = 10_000
 
 
 class Recorder:
