@@ -86,9 +86,25 @@ def read_header(directory: str) -> tuple[Config, int]:
 
 def config_differences(saved: Config, config: Config) -> list[str]:
     """Fields in which ``config`` differs from the checkpoint's ``saved`` one and that a resume
-    may not change (everything but progress display, chunking, device count, CPU vector width and TensorBoard directory)."""
+    may not change (everything but progress display, chunking, device count, CPU vector width and
+    TensorBoard directory). ``total_steps`` may change where the steps already done did not depend
+    on it (no epsilon-greedy exploration, or the same ``schedule_horizon`` for its epsilon decay):
+    a run resumed with more steps is extended."""
     mine, theirs = config.to_dict(), saved.to_dict()
-    return sorted(k for k in mine if mine[k] != theirs[k] and k not in _RESUMABLE_DIFFERENCES)
+    allowed = set(_RESUMABLE_DIFFERENCES)
+    if "epsilon_greedy" not in (saved.effective_exploration, config.effective_exploration) \
+            or saved.schedule_horizon == config.schedule_horizon:
+        allowed.add("total_steps")
+    return sorted(k for k in mine if mine[k] != theirs[k] and k not in allowed)
+
+
+def check_steps(directory: str, step: int, config: Config) -> None:
+    """``ValueError`` if the checkpoint in ``directory``, ``step`` environment steps in, holds more
+    steps than ``config.total_steps`` (a run is extended by a resume, never cut)."""
+    if step > config.total_steps:
+        raise ValueError(f"checkpoint in {directory!r} holds {step} environment steps, more than "
+                         f"total_steps={config.total_steps}; resume with total_steps >= {step}, or use "
+                         "another directory or resume=False")
 
 
 def _fill_missing(template: Any, saved: Any) -> Any:
@@ -130,6 +146,7 @@ def load(directory: str, config: Config, template: Any,
         raise ValueError(f"checkpoint in {directory!r} was written by a different config; differing "
                          f"fields: {diff}. Use another directory or resume=False.")
     _check_sweep(directory, payload, sweep)
+    check_steps(directory, int(payload["step"]), config)
     saved = _fill_missing(serialization.to_state_dict(template), payload["state"])
     state = serialization.from_state_dict(template, saved)
     _check_shapes(directory, template, state)

@@ -180,6 +180,7 @@ def _resume_step(checkpoint_dir: str, config: Config) -> int:
     if diff:
         raise ValueError(f"checkpoint in {checkpoint_dir!r} was written by a different config; differing "
                          f"fields: {diff}. Pass --no-resume to start afresh (overwriting it), or another --out.")
+    ckpt.check_steps(checkpoint_dir, step, config)
     return step
 
 

@@ -118,14 +118,14 @@ def test_a_resumed_groups_wall_time_adds_its_attempts_and_its_rate_counts_its_ow
     from dmlac_jax import checkpoint
 
     ckpt = str(tmp_path / "checkpoint")
-    first = standard_run._attempts(ckpt, now=1000.0)
-    assert first == [{"start": 1000.0, "end": None}]
+    first = standard_run._attempts(ckpt, now=1000.0, command="a")
+    assert first == [{"start": 1000.0, "end": None, "command": "a"}]
     os.makedirs(ckpt, exist_ok=True)
     with open(checkpoint.path(ckpt), "wb") as f:
         f.write(b"x")
     os.utime(checkpoint.path(ckpt), (1600.0, 1600.0))  # the stopped attempt's last checkpoint
-    second = standard_run._attempts(ckpt, now=5000.0)
-    assert second == [{"start": 1000.0, "end": 1600.0}, {"start": 5000.0, "end": None}]
+    second = standard_run._attempts(ckpt, now=5000.0, command="b")
+    assert second == [{"start": 1000.0, "end": 1600.0, "command": "a"}, {"start": 5000.0, "end": None, "command": "b"}]
     # A run of 1,000 steps updating (U = 2) from step 256 on, resumed for its last 300 steps: all of
     # them ran updates, 600 in this call; run whole, its 744 update steps are this call's.
     config = SimpleNamespace(total_steps=1000, updates_per_step=2)
@@ -147,6 +147,21 @@ def test_tiny_run_writes_evaluations_and_resumes_as_finished(tmp_path, capsys):
     assert g["step"] == [20, 40] and np.asarray(g["returns"]).shape == (2, 2) and g["seeds"] == [0, 1]
     assert standard_run.main(args) == 0
     assert "finished, skipped" in capsys.readouterr().out
+    # Rerun with more steps, the finished group is extended from its checkpoint; its evaluations so
+    # far stay, and it records the command that began it.
+    longer = [a if a != "40" else "60" for a in args]
+    assert standard_run.main(longer) == 0
+    assert "extending its 40 steps to 60" in capsys.readouterr().out
+    with open(tmp_path / "pendulum-v1" / "sac" / "seeds-0-1" / "evals.json") as f:
+        extended = json.load(f)
+    assert extended["step"] == [20, 40, 60] and np.asarray(extended["returns"])[:, :2].tolist() == g["returns"]
+    assert extended["attempts"] == 2 and extended["earlier_commands"] == [g["command"]]
+    assert "--steps 60" in extended["command"] and extended["wall_seconds"] > g["wall_seconds"]
+    # Fewer steps, or another field, is another config.
+    with pytest.raises(SystemExit, match="another config"):
+        standard_run.main([a if a != "40" else "20" for a in args])
+    with pytest.raises(SystemExit, match="another config"):
+        standard_run.main(longer + ["--set", "discount=0.9"])
     # training_metrics reads the group's checkpoint: every logged metric and the return-to-go.
     out = tmp_path / "metrics.json"
     assert _load("training_metrics").main(["pendulum-v1", "--algo", "sac", "--task-dir", str(tmp_path), "--at",

@@ -89,6 +89,39 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch, pendulum_two_seeds):
         train(config.replace(discount=0.5), checkpoint_dir=str(tmp_path))
 
 
+def test_a_finished_run_resumed_with_more_steps_is_extended_bit_exactly(tmp_path):
+    # Epsilon decays over epsilon_horizon; fixed, the first 40 steps do not depend on the total.
+    config = tiny(num_seeds=2, seed=3, epsilon_horizon=80)
+    straight = train(config)
+    short = train(config.replace(total_steps=40), checkpoint_dir=str(tmp_path))
+    assert short.rewards.shape == (2, 40)
+    extended = train(config, checkpoint_dir=str(tmp_path))
+    np.testing.assert_array_equal(extended.rewards, straight.rewards)
+    np.testing.assert_array_equal(extended.metrics["model_loss"], straight.metrics["model_loss"])
+    chex.assert_trees_all_equal(extended.agent, straight.agent)
+    # A run is never cut: fewer steps than the checkpoint holds are refused, naming the field.
+    with pytest.raises(ValueError, match="holds 80 environment steps, more than total_steps=60"):
+        train(config.replace(total_steps=60), checkpoint_dir=str(tmp_path))
+    # With epsilon decaying over the run's own length, the steps done depend on it: refused.
+    decaying = tiny(seed=3, total_steps=40)
+    train(decaying, checkpoint_dir=str(tmp_path / "decaying"))
+    with pytest.raises(ValueError, match=r"differing fields: \['total_steps'\]"):
+        train(decaying.replace(total_steps=80), checkpoint_dir=str(tmp_path / "decaying"))
+
+
+def test_which_total_steps_changes_a_resume_accepts():
+    sac = Config.preset("pendulum-v1", algo="sac")
+    assert sac.effective_exploration == "none"
+    assert ckpt.config_differences(sac, sac.replace(total_steps=50_000)) == []
+    thesis = Config.preset("pendulum")
+    assert thesis.effective_exploration == "epsilon_greedy" and thesis.epsilon_horizon is None
+    assert ckpt.config_differences(thesis, thesis.replace(total_steps=5_000)) == ["total_steps"]
+    fixed = thesis.replace(epsilon_horizon=2_500)
+    assert ckpt.config_differences(fixed, fixed.replace(total_steps=5_000)) == []
+    # Another exploration is still another config.
+    assert ckpt.config_differences(thesis, thesis.replace(exploration="none")) == ["exploration"]
+
+
 @pytest.mark.slow
 def test_ddpg_pendulum_runs_and_logs_its_losses():
     r = train(tiny(algo="ddpg", total_steps=60, chunk_size=30))

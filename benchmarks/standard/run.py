@@ -17,12 +17,15 @@ devices as ``dmlac-jax train`` shards them), and is evaluated on the same evalua
 ``--eval-group N`` its index in a group of N, so ``--group 1 --eval-group 5`` runs one seed per
 call, each small enough to finish in one sitting, on the episodes a group of 5 meets).
 Each group is checkpointed after every chunk; rerunning the command resumes an interrupted group
-and skips a finished one (``--force`` starts the selected ones afresh). Output under
+and skips a finished one (``--force`` starts the selected ones afresh); rerunning it with a larger
+``--steps`` extends a finished group from its checkpoint (the Gymnasium environments restart an
+episode there, as on any resume). Output under
 ``--out-root`` (default ``docs/standard``)::
 
     <task>/<algo>/seeds-<first>-<last>/
         evals.json      steps, per-seed returns at every evaluation, training seeds, wall time,
-                        updates/s, the config and the command
+                        updates/s, the config and the command (and ``earlier_commands``, those
+                        of the attempts before it, where they differ)
         checkpoint/     (out of git)
 
 ``python benchmarks/standard/report.py`` turns every ``evals.json`` into IQM curves with
@@ -72,10 +75,11 @@ def build_config(task: str, algo: str, first: int, count: int, args):
     return Config.preset(task, **overrides)
 
 
-def _attempts(checkpoint_dir: str, now: float) -> list[dict]:
-    """The earlier attempts at a group (``{"start", "end"}`` wall-clock seconds) from the ledger in
-    its checkpoint directory, an unfinished one closed at its last checkpoint (what came after that
-    is redone and counted by the next attempt), and a new one started ``now``."""
+def _attempts(checkpoint_dir: str, now: float, command: str) -> list[dict]:
+    """The earlier attempts at a group (``{"start", "end", "command"}``: wall-clock seconds and the
+    command line) from the ledger in its checkpoint directory, an unfinished one closed at its last
+    checkpoint (what came after that is redone and counted by the next attempt), and a new one
+    started ``now`` by ``command``."""
     from dmlac_jax import checkpoint
 
     ledger = os.path.join(checkpoint_dir, "attempts.json")
@@ -86,11 +90,31 @@ def _attempts(checkpoint_dir: str, now: float) -> list[dict]:
     if attempts and attempts[-1].get("end") is None:
         saved = os.path.getmtime(checkpoint.path(checkpoint_dir)) if checkpoint.exists(checkpoint_dir) else 0.0
         attempts[-1]["end"] = max(attempts[-1]["start"], saved)
-    attempts.append({"start": now, "end": None})
+    attempts.append({"start": now, "end": None, "command": command})
     os.makedirs(checkpoint_dir, exist_ok=True)
     with open(ledger, "w") as f:
         json.dump(attempts, f)
     return attempts
+
+
+def extends(stored, config, checkpoint_dir: str) -> bool:
+    """Whether ``config`` extends the finished run of config ``stored`` whose checkpoint is in
+    ``checkpoint_dir``: the same run with more steps, the steps done not depending on the total
+    (see :func:`dmlac_jax.checkpoint.config_differences`)."""
+    from dmlac_jax import checkpoint
+
+    return (config.total_steps > stored.total_steps and checkpoint.exists(checkpoint_dir)
+            and stored.replace(total_steps=config.total_steps) == config
+            and not checkpoint.config_differences(stored, config))
+
+
+def _stored_commands(evals_file: str) -> list[str]:
+    """The commands recorded in an earlier ``evals.json`` of the group (one being extended)."""
+    if not os.path.exists(evals_file):
+        return []
+    with open(evals_file) as f:
+        stored = json.load(f)
+    return list(stored.get("earlier_commands", [])) + [stored["command"]]
 
 
 def updates_this_call(result) -> int:
@@ -109,9 +133,12 @@ def run_group(run_dir: str, task: str, config, command: str) -> dict:
 
     os.makedirs(run_dir, exist_ok=True)
     checkpoint_dir = os.path.join(run_dir, "checkpoint")
-    attempts = _attempts(checkpoint_dir, time.time())
+    stored_commands = _stored_commands(os.path.join(run_dir, "evals.json"))
+    attempts = _attempts(checkpoint_dir, time.time(), command)
     result = train(config, checkpoint_dir=checkpoint_dir)
     attempts[-1]["end"] = time.time()
+    with open(os.path.join(checkpoint_dir, "attempts.json"), "w") as f:
+        json.dump(attempts, f)
     wall = sum(a["end"] - a["start"] for a in attempts)
     own_updates = updates_this_call(result)
     payload = {
@@ -130,6 +157,9 @@ def run_group(run_dir: str, task: str, config, command: str) -> dict:
         "config": config.to_dict(),
         "command": command,
     }
+    earlier = [c for c in stored_commands + [a.get("command") for a in attempts[:-1]] if c not in (None, command)]
+    if earlier:  # the run was started (and perhaps extended) by other commands
+        payload["earlier_commands"] = list(dict.fromkeys(earlier))
     with open(os.path.join(run_dir, "evals.json"), "w") as f:
         json.dump(payload, f, indent=1)
     return payload
@@ -177,10 +207,13 @@ def main(argv: list[str] | None = None) -> int:
             done = os.path.join(run_dir, "evals.json")
             if os.path.exists(done) and not args.force:
                 with open(done) as f:
-                    if type(config).from_dict(json.load(f)["config"]) == config:  # JSON holds lists for tuples
-                        print(f"{run_dir}: finished, skipped", flush=True)
-                        continue
-                raise SystemExit(f"{run_dir} holds a run of another config; use --force or another --out-root")
+                    stored = type(config).from_dict(json.load(f)["config"])  # JSON holds lists for tuples
+                if stored == config:
+                    print(f"{run_dir}: finished, skipped", flush=True)
+                    continue
+                if not extends(stored, config, os.path.join(run_dir, "checkpoint")):
+                    raise SystemExit(f"{run_dir} holds a run of another config; use --force or another --out-root")
+                print(f"{run_dir}: extending its {stored.total_steps} steps to {config.total_steps}", flush=True)
             if args.force and os.path.isdir(run_dir):
                 shutil.rmtree(run_dir)
             payload = run_group(run_dir, args.task, config, command)
