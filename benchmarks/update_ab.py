@@ -1,12 +1,12 @@
 #!/usr/bin/env python
 """How much faster (or slower) is one update with a setting changed? Two compiled updates of one
-seed, A (the preset as it is) and B (``--set`` applied), called alternately in one process from
-the same fresh state on the same keys, so that a noisy machine slows both alike.
+seed, A (the preset, with ``--base`` applied) and B (A with ``--set`` applied), called alternately
+in one process from the same fresh state on the same keys, so that a noisy machine slows both alike.
 
 Usage::
 
-    python benchmarks/update_ab.py halfcheetah-v5 --set unroll_imagination=true [--calls 30]
-                                   [--profile 5] [--json out.json]
+    python benchmarks/update_ab.py halfcheetah-v5 --set unroll_imagination=false [--base FIELD=VALUE ...]
+                                   [--calls 30] [--profile 5] [--json out.json]
 
 Prints each one's compile time and median update time, the median of the per-pair ratios A / B,
 and how far B's state has drifted from A's after all the calls (the largest absolute difference
@@ -94,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("preset")
     p.add_argument("--set", action="append", required=True, metavar="FIELD=VALUE", help="B's change (repeatable)")
+    p.add_argument("--base", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a change to the preset that both A and B take (repeatable)")
     p.add_argument("--calls", type=int, default=30, help="timed calls of each (after 2 warm-up calls)")
     p.add_argument("--profile", type=int, default=0, metavar="N", help="trace N more calls of each")
     p.add_argument("--json", default=None)
@@ -102,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--calls must be >= 1")
     if args.profile < 0:
         p.error("--profile must be >= 0")
-    changes = C.parse_set(args.set)
+    changes, base = C.parse_set(args.set), C.parse_set(args.base)
 
     import jax
 
@@ -111,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
 
     C.disable_persistent_cache()
     try:
-        configs = {"A": Config.preset(args.preset), "B": Config.preset(args.preset, **changes)}
+        configs = {"A": Config.preset(args.preset, **base), "B": Config.preset(args.preset, **{**base, **changes})}
     except ValueError as e:
         raise SystemExit(str(e)) from None
     spec = C.env_spec(configs["A"])
@@ -132,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
             states[name] = [state, replay]
     drift = largest_difference(states["A"][0], states["B"][0])
     ratios = [a / b for a, b in zip(times["A"], times["B"])]
-    out = {"preset": args.preset, "changes": changes, "calls": args.calls,
+    out = {"preset": args.preset, "base": base, "changes": changes, "calls": args.calls,
            "command": C.command_line("benchmarks/update_ab.py", argv), "update_seconds": times,
            "median_ms": {n: 1e3 * C.median(t) for n, t in times.items()},
            "median_ratio_a_over_b": C.median(ratios), "max_parameter_difference": drift,

@@ -31,7 +31,7 @@ import typing
 from collections.abc import Sequence
 from typing import Any
 
-from dmlac_jax.config import PRESETS, Config
+from dmlac_jax.config import MBAC_PRESET_SETTINGS, PRESETS, Config
 
 
 class OverrideError(ValueError):
@@ -396,7 +396,8 @@ def cmd_presets(args) -> int:
         print(Config.preset(args.name).to_json())
         return 0
     defaults = Config().to_dict()
-    for name, fields in PRESETS.items():
+    for name in PRESETS:
+        fields = {**PRESETS[name], **MBAC_PRESET_SETTINGS.get(name, {})}  # as for the default algo
         key = " ".join(f"{k}={fields[k]}" for k in _PRESET_KEYS if k in fields)
         extra = " ".join(f"{k}={v}" for k, v in fields.items()
                          if k not in _PRESET_KEYS and v != defaults.get(k))

@@ -230,8 +230,10 @@ class Config:
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
         base = dict(PRESETS[name])
-        if overrides.get("algo", base.get("algo", cls.algo)) != "mbac":  # the preset's mbac-only
-            for field in MBAC_ONLY_REFUSED:                              # settings do not apply
+        if overrides.get("algo", base.get("algo", cls.algo)) == "mbac":
+            base.update(MBAC_PRESET_SETTINGS.get(name, {}))
+        else:  # the preset's mbac-only settings do not apply
+            for field in MBAC_ONLY_REFUSED:
                 base.pop(field, None)
         fields = {**base, **overrides}
         _check_field_names(fields)
@@ -559,6 +561,14 @@ PRESETS.update({
                            policy_hidden=(256, 256), embed_dim=256, sa_hidden=(256,), value_hidden=(256, 256),
                            model_hidden=(200, 200, 200, 200), layer_norm=True),
 })
+
+# What a standard preset sets for algo="mbac" alone, on top of PRESETS: fields sac and ddpg do not
+# read (the critics' value expansion), so their configs of the preset stay as they were run.
+MBAC_PRESET_SETTINGS: dict[str, dict[str, Any]] = {
+    # Value expansion through the model: the critics' targets take one real step, then 5 imagined
+    # ones (lambda = 1); the imagination unrolled (docs/STANDARD.md, "HalfCheetah-v5").
+    "halfcheetah-v5": dict(n_step=6, lam=1.0, unroll_imagination=True),
+}
 
 REACHER_TARGET_BOTTOM_RIGHT = (0.109, -0.179)
 REACHER_TARGET_UPPER_LEFT = (-0.159, 0.069)

@@ -12,7 +12,8 @@ from scipy import stats
 
 from dmlac_jax import Config
 
-_BENCH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "standard")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_BENCH = os.path.join(ROOT, "benchmarks", "standard")
 sys.path[:0] = [_BENCH, os.path.dirname(_BENCH)]  # for _siblings.py and benchmarks/_common.py
 from _siblings import load as _load  # noqa: E402  (by path: benchmarks/thesis has scripts of the same names)
 
@@ -47,13 +48,27 @@ def test_a_presets_mbac_only_settings_are_dropped_under_sac_and_ddpg_but_an_expl
     assert Config.preset("mountaincar-v0", disagreement_bonus=0.0).disagreement_bonus == 0.0
 
 
-def _fake_group(root, algo, seeds, returns, devices=1, eval_seed_offset=None, step=(1000, 2000)):
+@pytest.mark.parametrize("algo", ["sac", "ddpg"])
+def test_halfcheetahs_value_expansion_is_mbacs_alone_and_the_stored_baselines_are_the_presets(algo):
+    mbac = Config.preset("halfcheetah-v5")
+    assert (mbac.n_step, mbac.lam, mbac.unroll_imagination) == (6, 1.0, True)
+    other = Config.preset("halfcheetah-v5", algo=algo)
+    assert (other.n_step, other.lam, other.unroll_imagination) == (1, 0.95, False)
+    # The baselines' stored groups were run by the preset as it is for them.
+    with open(os.path.join(ROOT, "docs", "standard", "halfcheetah-v5", algo, "seeds-100-104", "evals.json")) as f:
+        stored = Config.from_dict(json.load(f)["config"])
+    assert stored == Config.preset("halfcheetah-v5", algo=algo, seed=100, num_seeds=5, progress=False)
+
+
+def _fake_group(root, algo, seeds, returns, devices=1, eval_seed_offset=None, step=(1000, 2000), earlier=None):
     d = os.path.join(root, "pendulum-v1", algo, f"seeds-{seeds[0]}-{seeds[-1]}")
     os.makedirs(d, exist_ok=True)
     group = {"task": "pendulum-v1", "algo": algo, "seeds": seeds, "step": list(step), "returns": returns,
              "wall_seconds": 60.0, "updates_per_second": 10.0, "devices": devices, "command": f"run {algo}"}
     if eval_seed_offset is not None:
         group["config"] = {"eval_seed_offset": eval_seed_offset}
+    if earlier is not None:
+        group["earlier_commands"] = earlier
     with open(os.path.join(d, "evals.json"), "w") as f:
         json.dump(group, f)
 
@@ -572,7 +587,7 @@ def test_an_algorithm_with_fewer_seeds_so_far_is_listed_apart_not_compared(tmp_p
     sac, ddpg = rng.normal(-300, 20, size=(5, 2)), rng.normal(-500, 20, size=(5, 2))
     _fake_group(tmp_path, "sac", list(range(100, 105)), sac.tolist())
     _fake_group(tmp_path, "ddpg", list(range(100, 105)), ddpg.tolist())
-    _fake_group(tmp_path, "mbac", [100], [[-150.4, -120.6]])
+    _fake_group(tmp_path, "mbac", [100], [[-150.4, -120.6]], earlier=["begin mbac"])  # an extended run
     compared, under = report.split_under_way(report.load_task(str(tmp_path / "pendulum-v1")))
     assert sorted(compared) == ["ddpg", "sac"] and list(under) == ["mbac"]
     lines = report.under_way_lines(under, compared)
@@ -582,7 +597,8 @@ def test_an_algorithm_with_fewer_seeds_so_far_is_listed_apart_not_compared(tmp_p
     doc.write_text("<!-- tables: benchmarks/standard/report.py -->\n")
     assert report.main(["--out-root", str(tmp_path), "--doc", str(doc), "--reps", "50"]) == 0
     text = doc.read_text()
-    assert "| sac | 5 |" in text and "| mbac | 1 |" not in text and "Under way" in text and "run mbac" in text
+    assert "| sac | 5 |" in text and "| mbac | 1 |" not in text and "Under way" in text
+    assert "\nbegin mbac\nrun mbac\n" in text  # the commands that began and extended it, in order
     summary = json.loads((tmp_path / "pendulum-v1" / "summary.json").read_text())
     assert summary["under_way"]["mbac"] == {"seeds": [100], "returns": [[-150.4, -120.6]]}
     assert "mbac" not in summary["iqm"]
@@ -594,6 +610,21 @@ def test_an_algorithm_with_fewer_seeds_so_far_is_listed_apart_not_compared(tmp_p
     _fake_group(tmp_path, "mbac", [99], [[-150.0, -120.0]])  # a seed the others lack: compared on seed 100
     compared, under = report.split_under_way(report.load_task(str(tmp_path / "pendulum-v1")))
     assert not under and report.common_seeds(compared)["sac"]["seeds"] == [100]
+
+
+@pytest.mark.slow
+def test_update_ab_times_both_sides_of_a_change_on_a_common_base(tmp_path):
+    import update_ab  # benchmarks/ is on the path
+
+    out = tmp_path / "ab.json"
+    base = ["--base", "ensemble_size=2", "--base", "model_hidden=[16]", "--base", "batch_size=16"]
+    assert update_ab.main(["pendulum-v1", *base, "--set", "unroll_imagination=true", "--calls", "2",
+                           "--json", str(out)]) == 0
+    ab = json.loads(out.read_text())
+    assert ab["base"] == {"ensemble_size": 2, "model_hidden": [16], "batch_size": 16}  # JSON: lists
+    assert ab["changes"] == {"unroll_imagination": True}
+    assert len(ab["update_seconds"]["A"]) == len(ab["update_seconds"]["B"]) == 2
+    assert 0 <= ab["max_parameter_difference"] < 1e-3  # the same computation, sums in another order
 
 
 def test_update_ab_names_operation_kinds_and_refuses_states_it_cannot_compare():

@@ -35,7 +35,8 @@ NEW_AGENT = "mbac"
 
 def load_task(task_dir: str) -> dict[str, dict]:
     """``{algo: {"seeds": [n], "step": [k], "returns": [n, k], "groups": [{"seeds", "places",
-    "wall_seconds", "updates_per_second"}], "commands"}}`` from every group's ``evals.json`` under
+    "wall_seconds", "updates_per_second"}], "commands"}}`` (an extended group's earlier commands
+    before its last) from every group's ``evals.json`` under
     ``task_dir`` (a seed's place is the episode set it met: env seed 10,000 + t + place at step t)."""
     out: dict[str, dict] = {}
     for path in sorted(glob.glob(os.path.join(task_dir, "*", "seeds-*", "evals.json"))):
@@ -51,8 +52,9 @@ def load_task(task_dir: str) -> dict[str, dict]:
         a["groups"].append({"seeds": g["seeds"], "places": [offset + i for i in range(len(g["seeds"]))],
                             "wall_seconds": g["wall_seconds"], "updates_per_second": g["updates_per_second"],
                             "devices": g.get("devices")})
-        if g["command"] not in a["commands"]:
-            a["commands"].append(g["command"])
+        for command in g.get("earlier_commands", []) + [g["command"]]:  # an extended group's, in order
+            if command not in a["commands"]:
+                a["commands"].append(command)
     for a in out.values():
         order = np.argsort(a["seeds"])
         a["seeds"] = [a["seeds"][i] for i in order]
