@@ -226,7 +226,8 @@ class Config:
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "Config":
         """A preset (see :data:`PRESETS`: the thesis experiments and the standard-protocol tasks) with
-        ``overrides`` applied."""
+        ``overrides`` applied; for ``algo="mbac"`` with its :data:`MBAC_PRESET_SETTINGS` on top, for
+        another algo without the preset's mbac-only settings (:data:`MBAC_ONLY_REFUSED`)."""
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
         base = dict(PRESETS[name])
