@@ -191,6 +191,16 @@ def test_resume_with_different_config_is_rejected(run_dir, capsys):
     assert "n_step" in err and "--no-resume" in err
 
 
+def test_more_steps_are_refused_where_epsilon_decays_over_the_runs_length(run_dir, capsys):
+    # The thesis Pendulum preset's epsilon decays over total_steps: its steps done depend on the
+    # total, so a longer run is another run (one with epsilon_horizon set may be extended).
+    argv = ["train", "--preset", "pendulum", "--steps", str(2 * STEPS), "--seeds", str(SEEDS), *TINY,
+            "--out", run_dir]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "differing fields: ['total_steps']" in err and "--no-resume" in err
+
+
 def test_evaluate_finished_run(run_dir, capsys):
     assert main(["evaluate", run_dir, "--env-id", "Pendulum-v1", "--episodes", "1"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
