@@ -98,13 +98,22 @@ def config_differences(saved: Config, config: Config) -> list[str]:
     return sorted(k for k in mine if mine[k] != theirs[k] and k not in allowed)
 
 
+def explain_differences(diff: list[str]) -> str:
+    """Why the fields ``diff`` (from :func:`config_differences`) stop a resume, where a reason is
+    not obvious: ``""`` or a sentence to add to the message."""
+    if "total_steps" not in diff:
+        return ""
+    return (" (total_steps: epsilon-greedy exploration decays over the run's length, so the steps "
+            "done depend on it; a run with epsilon_horizon set may be extended)")
+
+
 def check_steps(directory: str, step: int, config: Config) -> None:
     """``ValueError`` if the checkpoint in ``directory``, ``step`` environment steps in, holds more
     steps than ``config.total_steps`` (a run is extended by a resume, never cut)."""
     if step > config.total_steps:
         raise ValueError(f"checkpoint in {directory!r} holds {step} environment steps, more than "
-                         f"total_steps={config.total_steps}; resume with total_steps >= {step}, or use "
-                         "another directory or resume=False")
+                         f"total_steps={config.total_steps} (--steps); ask for at least {step}, or start "
+                         "afresh elsewhere")
 
 
 def _fill_missing(template: Any, saved: Any) -> Any:
@@ -144,7 +153,7 @@ def load(directory: str, config: Config, template: Any,
     diff = config_differences(Config.from_dict(json.loads(payload["config"])), config)
     if diff:
         raise ValueError(f"checkpoint in {directory!r} was written by a different config; differing "
-                         f"fields: {diff}. Use another directory or resume=False.")
+                         f"fields: {diff}{explain_differences(diff)}. Use another directory or resume=False.")
     _check_sweep(directory, payload, sweep)
     check_steps(directory, int(payload["step"]), config)
     saved = _fill_missing(serialization.to_state_dict(template), payload["state"])

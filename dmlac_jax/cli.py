@@ -179,7 +179,8 @@ def _resume_step(checkpoint_dir: str, config: Config) -> int:
     diff = ckpt.config_differences(saved, config)
     if diff:
         raise ValueError(f"checkpoint in {checkpoint_dir!r} was written by a different config; differing "
-                         f"fields: {diff}. Pass --no-resume to start afresh (overwriting it), or another --out.")
+                         f"fields: {diff}{ckpt.explain_differences(diff)}. Pass --no-resume to start afresh "
+                         "(overwriting it), or another --out.")
     ckpt.check_steps(checkpoint_dir, step, config)
     return step
 
@@ -397,7 +398,9 @@ def cmd_presets(args) -> int:
         return 0
     defaults = Config().to_dict()
     for name in PRESETS:
-        fields = {**PRESETS[name], **MBAC_PRESET_SETTINGS.get(name, {})}  # as for the default algo
+        fields = dict(PRESETS[name])
+        if fields.get("algo", Config.algo) == "mbac":  # the preset's own algo takes its mbac settings
+            fields.update(MBAC_PRESET_SETTINGS.get(name, {}))
         key = " ".join(f"{k}={fields[k]}" for k in _PRESET_KEYS if k in fields)
         extra = " ".join(f"{k}={v}" for k, v in fields.items()
                          if k not in _PRESET_KEYS and v != defaults.get(k))

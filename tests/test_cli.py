@@ -198,7 +198,7 @@ def test_more_steps_are_refused_where_epsilon_decays_over_the_runs_length(run_di
             "--out", run_dir]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert "differing fields: ['total_steps']" in err and "--no-resume" in err
+    assert "differing fields: ['total_steps']" in err and "epsilon_horizon" in err and "--no-resume" in err
 
 
 def test_evaluate_finished_run(run_dir, capsys):

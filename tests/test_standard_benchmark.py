@@ -4,6 +4,7 @@ against an independent numpy IQM and a hand-computed probability of improvement.
 
 import json
 import os
+import shutil
 import sys
 
 import numpy as np
@@ -73,6 +74,16 @@ def _fake_group(root, algo, seeds, returns, devices=1, eval_seed_offset=None, st
         json.dump(group, f)
 
 
+def test_the_commands_of_extended_groups_are_listed_in_an_order_that_redoes_them(tmp_path):
+    # Seed 100 probed alone, then seeds 100-101 probed (100 skipped as finished), then both extended.
+    _fake_group(tmp_path, "mbac", [100], [[1.0, 2.0]], earlier=["probe 100"])
+    _fake_group(tmp_path, "mbac", [101], [[1.0, 2.0]], earlier=["probe 100-101"])
+    _fake_group(tmp_path, "sac", [100, 101], [[1.0, 2.0], [3.0, 4.0]])
+    runs = report.load_task(str(tmp_path / "pendulum-v1"))
+    assert runs["mbac"]["commands"] == ["probe 100", "probe 100-101", "run mbac"]
+    assert runs["sac"]["commands"] == ["run sac"] and set(runs["mbac"]) == set(runs["sac"])
+
+
 def test_report_statistics_match_an_independent_computation(tmp_path):
     rng = np.random.default_rng(0)
     new = rng.normal([-400, -150], 30, size=(8, 2))
@@ -127,6 +138,17 @@ def test_the_report_checks_each_tasks_target_on_the_stored_curves():
     assert not reacher(step, None, [-9.0, -4.6, -4.7])[0]
 
 
+def test_a_finished_group_is_skipped_extended_or_refused_by_what_differs(tmp_path):
+    ckpt = str(tmp_path)
+    sac = Config.preset("pendulum-v1", algo="sac", progress=False)
+    assert standard_run.finished_run_status(sac, sac.replace(progress=True), ckpt) == ("skip", "")
+    status, why = standard_run.finished_run_status(sac, sac.replace(total_steps=20_000), ckpt)
+    assert status == "refuse" and "no checkpoint" in why
+    ddpg = Config.preset("pendulum-v1", algo="ddpg")  # epsilon-greedy over the run's length
+    status, why = standard_run.finished_run_status(ddpg, ddpg.replace(total_steps=20_000), ckpt)
+    assert status == "refuse" and "cannot be extended" in why
+
+
 def test_a_resumed_groups_wall_time_adds_its_attempts_and_its_rate_counts_its_own_updates(tmp_path):
     from types import SimpleNamespace
 
@@ -172,10 +194,10 @@ def test_tiny_run_writes_evaluations_and_resumes_as_finished(tmp_path, capsys):
     assert extended["step"] == [20, 40, 60] and np.asarray(extended["returns"])[:, :2].tolist() == g["returns"]
     assert extended["attempts"] == 2 and extended["earlier_commands"] == [g["command"]]
     assert "--steps 60" in extended["command"] and extended["wall_seconds"] > g["wall_seconds"]
-    # Fewer steps, or another field, is another config.
-    with pytest.raises(SystemExit, match="another config"):
+    # Fewer steps, another field, or no checkpoint to extend from are refused, saying which.
+    with pytest.raises(SystemExit, match="a run of 60 steps, more than --steps 20"):
         standard_run.main([a if a != "40" else "20" for a in args])
-    with pytest.raises(SystemExit, match="another config"):
+    with pytest.raises(SystemExit, match=r"another config \(differing fields: \['discount'\]\)"):
         standard_run.main(longer + ["--set", "discount=0.9"])
     # training_metrics reads the group's checkpoint: every logged metric and the return-to-go.
     out = tmp_path / "metrics.json"
@@ -187,6 +209,10 @@ def test_tiny_run_writes_evaluations_and_resumes_as_finished(tmp_path, capsys):
     assert {"q_target", "alpha", "return_to_go"} <= set(m["per_seed"])
     assert np.asarray(m["per_seed"]["return_to_go"]).shape == (2, 2)
     assert np.all(np.isfinite(m["per_seed"]["q_target"]))
+    # Without its checkpoint (out of git) a finished group cannot be extended.
+    shutil.rmtree(tmp_path / "pendulum-v1" / "sac" / "seeds-0-1" / "checkpoint")
+    with pytest.raises(SystemExit, match="no checkpoint to extend it from"):
+        standard_run.main([a if a != "40" else "80" for a in args])
 
 
 def test_spread_draws_protocol_evaluations_and_takes_the_iqm_over_seeds():

@@ -373,6 +373,10 @@ def test_config_comparison_fills_in_fields_added_since():
     assert run._config_diff(saved, c) == []
     saved["batch_size"] = 64
     assert run._config_diff(saved, c) == ["batch_size"]
+    # Another length is another variant, even where the library could extend the run (no epsilon
+    # decay over the run's length: MountainCar's preset explores by OU warm-up only).
+    mc = Config.preset("mountaincar")
+    assert run._config_diff(json.loads(mc.to_json()), mc.replace(total_steps=16_000)) == ["total_steps"]
 
 
 def test_ou_first_episode_counts_steps_to_the_goal(capsys):

@@ -109,6 +109,19 @@ def test_a_finished_run_resumed_with_more_steps_is_extended_bit_exactly(tmp_path
         train(decaying.replace(total_steps=80), checkpoint_dir=str(tmp_path / "decaying"))
 
 
+def test_an_extension_from_between_two_chunk_ends_keeps_the_evaluation_steps(tmp_path):
+    # 50 steps in chunks of 40 stop 10 steps into a chunk; extended to 120, a first chunk runs to
+    # step 80, so the evaluations due at 80 and 120 still fall on chunk ends.
+    config = tiny(seed=3, epsilon_horizon=120, total_steps=120, chunk_size=40, eval_every=40, eval_episodes=1)
+    straight = train(config)
+    train(config.replace(total_steps=50), checkpoint_dir=str(tmp_path))
+    extended = train(config, checkpoint_dir=str(tmp_path))
+    assert extended.evaluations["step"].tolist() == [40, 80, 120]
+    np.testing.assert_array_equal(extended.evaluations["returns"], straight.evaluations["returns"])
+    np.testing.assert_array_equal(extended.rewards, straight.rewards)
+    chex.assert_trees_all_equal(extended.agent, straight.agent)
+
+
 def test_which_total_steps_changes_a_resume_accepts():
     sac = Config.preset("pendulum-v1", algo="sac")
     assert sac.effective_exploration == "none"

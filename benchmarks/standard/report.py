@@ -35,14 +35,15 @@ NEW_AGENT = "mbac"
 
 def load_task(task_dir: str) -> dict[str, dict]:
     """``{algo: {"seeds": [n], "step": [k], "returns": [n, k], "groups": [{"seeds", "places",
-    "wall_seconds", "updates_per_second"}], "commands"}}`` (an extended group's earlier commands
-    before its last) from every group's ``evals.json`` under
+    "wall_seconds", "updates_per_second"}], "commands"}}`` (once each; every group's earlier
+    commands, those of an extended group, before the groups' last ones) from every group's ``evals.json`` under
     ``task_dir`` (a seed's place is the episode set it met: env seed 10,000 + t + place at step t)."""
     out: dict[str, dict] = {}
     for path in sorted(glob.glob(os.path.join(task_dir, "*", "seeds-*", "evals.json"))):
         with open(path) as f:
             g = json.load(f)
-        a = out.setdefault(g["algo"], {"seeds": [], "step": None, "returns": [], "groups": [], "commands": []})
+        a = out.setdefault(g["algo"], {"seeds": [], "step": None, "returns": [], "groups": [], "earlier": [],
+                                       "last": []})
         if a["step"] is not None and a["step"] != g["step"]:
             raise SystemExit(f"{path}: evaluation steps differ from the other groups of {g['algo']}")
         a["step"] = g["step"]
@@ -52,10 +53,10 @@ def load_task(task_dir: str) -> dict[str, dict]:
         a["groups"].append({"seeds": g["seeds"], "places": [offset + i for i in range(len(g["seeds"]))],
                             "wall_seconds": g["wall_seconds"], "updates_per_second": g["updates_per_second"],
                             "devices": g.get("devices")})
-        for command in g.get("earlier_commands", []) + [g["command"]]:  # an extended group's, in order
-            if command not in a["commands"]:
-                a["commands"].append(command)
-    for a in out.values():
+        a["earlier"] += g.get("earlier_commands", [])  # an extended group's
+        a["last"].append(g["command"])
+    for a in out.values():  # run in this order, the commands redo what each group's did
+        a["commands"] = list(dict.fromkeys(a.pop("earlier") + a.pop("last")))
         order = np.argsort(a["seeds"])
         a["seeds"] = [a["seeds"][i] for i in order]
         a["returns"] = np.asarray(a["returns"], np.float64)[order]

@@ -97,15 +97,27 @@ def _attempts(checkpoint_dir: str, now: float, command: str) -> list[dict]:
     return attempts
 
 
-def extends(stored, config, checkpoint_dir: str) -> bool:
-    """Whether ``config`` extends the finished run of config ``stored`` whose checkpoint is in
-    ``checkpoint_dir``: the same run with more steps, the steps done not depending on the total
-    (see :func:`dmlac_jax.checkpoint.config_differences`)."""
+def finished_run_status(stored, config, checkpoint_dir: str) -> tuple[str, str]:
+    """What to do with a group whose finished run had config ``stored`` (its checkpoint in
+    ``checkpoint_dir``) when ``config`` is asked for: ``("skip", "")`` when it is that run,
+    ``("extend", "")`` when ``config`` is the same run with more steps and the steps done did not
+    depend on the total (:func:`dmlac_jax.checkpoint.config_differences`), else ``("refuse", why)``."""
     from dmlac_jax import checkpoint
 
-    return (config.total_steps > stored.total_steps and checkpoint.exists(checkpoint_dir)
-            and stored.replace(total_steps=config.total_steps) == config
-            and not checkpoint.config_differences(stored, config))
+    diff = checkpoint.config_differences(stored, config)
+    if diff == ["total_steps"]:
+        return "refuse", (f"holds a run of {stored.total_steps} steps whose epsilon-greedy exploration "
+                          "decayed over them, so it cannot be extended")
+    if diff:
+        return "refuse", f"holds a run of another config (differing fields: {diff})"
+    if config.total_steps == stored.total_steps:
+        return "skip", ""
+    if config.total_steps < stored.total_steps:
+        return "refuse", f"holds a run of {stored.total_steps} steps, more than --steps {config.total_steps}"
+    if not checkpoint.exists(checkpoint_dir):
+        return "refuse", (f"holds a finished run of {stored.total_steps} steps but no checkpoint to extend "
+                          "it from (checkpoints stay out of git)")
+    return "extend", ""
 
 
 def _stored_commands(evals_file: str) -> list[str]:
@@ -208,11 +220,12 @@ def main(argv: list[str] | None = None) -> int:
             if os.path.exists(done) and not args.force:
                 with open(done) as f:
                     stored = type(config).from_dict(json.load(f)["config"])  # JSON holds lists for tuples
-                if stored == config:
+                status, why = finished_run_status(stored, config, os.path.join(run_dir, "checkpoint"))
+                if status == "skip":
                     print(f"{run_dir}: finished, skipped", flush=True)
                     continue
-                if not extends(stored, config, os.path.join(run_dir, "checkpoint")):
-                    raise SystemExit(f"{run_dir} holds a run of another config; use --force or another --out-root")
+                if status == "refuse":
+                    raise SystemExit(f"{run_dir} {why}; use --force or another --out-root")
                 print(f"{run_dir}: extending its {stored.total_steps} steps to {config.total_steps}", flush=True)
             if args.force and os.path.isdir(run_dir):
                 shutil.rmtree(run_dir)

@@ -274,11 +274,16 @@ def gym_config(exp, variant, opts: Options):
 
 def _config_diff(saved: dict[str, Any], config) -> list[str]:
     """Fields a resume may not change in which ``config`` differs from the ``saved`` config dict
-    (fields added to Config since it was written take their defaults, as when the library resumes)."""
+    (fields added to Config since it was written take their defaults, as when the library resumes).
+    ``total_steps`` counts too: this runner's variants are runs of a fixed length, never extended."""
     from dmlac_jax import Config
     from dmlac_jax import checkpoint as ckpt
 
-    return ckpt.config_differences(Config.from_dict(saved), config)
+    saved_config = Config.from_dict(saved)
+    diff = set(ckpt.config_differences(saved_config, config))
+    if saved_config.total_steps != config.total_steps:
+        diff.add("total_steps")
+    return sorted(diff)
 
 
 def variant_status(run_dir: str) -> str | None:

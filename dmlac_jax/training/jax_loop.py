@@ -57,25 +57,30 @@ def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str |
     if checkpoint_dir is not None and resume and ckpt.exists(checkpoint_dir):
         states, t_done, saved_logs = ckpt.load(checkpoint_dir, config, states, sweep)
         states = jax.device_put(states, sharding) if sharding is not None else states
-        if config.eval_every and t_done % chunk and t_done < config.total_steps:
-            raise ValueError(f"cannot resume at step {t_done} with chunk_size={config.chunk_size} and "
-                             f"eval_every={config.eval_every}: chunks would miss the evaluation steps; "
-                             "resume with the chunk_size the run started with")
 
     t_resumed = t_done
     t_compile = time.perf_counter()
+    # A run resumed between two chunk ends (extended from a total that is no multiple of the chunk,
+    # or resumed with another chunk_size) first runs a chunk that stops at the next one, so that
+    # the chunks after it end where evaluations are due.
+    aligned = t_done - t_done % chunk + chunk
+    runners = []  # (last step + 1, program), in order
+    if t_done % chunk and aligned < config.total_steps:
+        runners.append((aligned, compiled_chunk_runner(parts, env, aligned, chunk, states, sharding)))
     if t_done < config.total_steps:  # a finished checkpoint only restores the result
-        compiled = compiled_chunk_runner(parts, env, config.total_steps, chunk, states, sharding)
+        runners.append((config.total_steps,
+                        compiled_chunk_runner(parts, env, config.total_steps, chunk, states, sharding)))
     compile_seconds = init_seconds + time.perf_counter() - t_compile
 
     run_seconds = 0.0
     with Recorder(parts, checkpoint_dir, t_done, saved_logs, sweep) as recorder:
         while t_done < config.total_steps:
+            end, compiled = next((e, c) for e, c in runners if t_done < e)
             t_start = time.perf_counter()
             new_states, log = compiled(states, jnp.int32(t_done))
             log = flatten_log(fetch(log))
             run_seconds += time.perf_counter() - t_start
-            n_valid = min(chunk, config.total_steps - t_done)
+            n_valid = min(chunk, end - t_done)
             recorder.record(log, n_valid, t_done + n_valid, new_states.learner.agent,
                             lambda: fetch(new_states))
             states, t_done = new_states, t_done + n_valid
