@@ -74,20 +74,20 @@ def _worker_jax(spec: dict[str, Any]) -> dict[str, Any]:
     init_s = time.perf_counter() - t
 
     t = time.perf_counter()
-    compiled = compiled_chunk_runner(parts, env, config.total_steps, steps, states, sharding)
+    compiled = compiled_chunk_runner(parts, env, steps, states, sharding)
     compile_s = time.perf_counter() - t
 
     # Untimed warm-up chunk: fills the buffer with `steps` transitions (updates from step 1 on) and
     # runs the program once.
     t = time.perf_counter()
-    states, logs = compiled(states, jnp.int32(0))
+    states, logs = compiled(states, jnp.int32(0), jnp.int32(config.total_steps))
     jax.block_until_ready((states, logs))
     warm_s = time.perf_counter() - t
 
     chunk_s, all_updated, finite = [], True, True
     for r in range(repeats):
         t = time.perf_counter()
-        states, logs = compiled(states, jnp.int32((r + 1) * steps))
+        states, logs = compiled(states, jnp.int32((r + 1) * steps), jnp.int32(config.total_steps))
         jax.block_until_ready((states, logs))
         chunk_s.append(time.perf_counter() - t)
         all_updated &= bool(np.asarray(logs.updated).all())

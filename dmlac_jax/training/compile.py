@@ -41,22 +41,22 @@ def matmul_precision(config: Config) -> contextlib.AbstractContextManager:
     return jax.default_matmul_precision(config.matmul_precision)
 
 
-def compiled_chunk_runner(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
+def compiled_chunk_runner(parts: Components, env: JaxEnv, chunk_size: int,
                           states: LoopState, sharding: NamedSharding | None = None):
     """The compiled :func:`~dmlac_jax.training.step.run_chunk` for these static pieces, state
-    shapes and seed sharding: ``(states, t0) -> (states, logs [num_seeds, chunk_size])``, with
-    ``states`` donated. Compiled once per process."""
+    shapes and seed sharding: ``(states, t0, end) -> (states, logs [num_seeds, chunk_size])``,
+    with ``states`` donated. Compiled once per process."""
     signature = jax.tree.map(
         lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype, sharding=sharding), states)
-    key = (parts, env, total_steps, chunk_size, sharding, jax.tree.structure(signature),
+    key = (parts, env, chunk_size, sharding, jax.tree.structure(signature),
            tuple((s.shape, str(s.dtype)) for s in jax.tree.leaves(signature)))
     if key not in _COMPILED:
         if len(_COMPILED) >= _MAX_COMPILED:  # a sweep in one process keeps only recent programs
             _COMPILED.pop(next(iter(_COMPILED)))
-        run = jax.jit(partial(run_chunk, parts, env, total_steps, chunk_size), donate_argnums=(0,),
+        run = jax.jit(partial(run_chunk, parts, env, chunk_size), donate_argnums=(0,),
                       **seed_placement(sharding))
         t0 = jax.ShapeDtypeStruct((), jnp.int32, sharding=replicated(sharding))
         with matmul_precision(parts.config):
-            lowered = run.lower(signature, t0)
+            lowered = run.lower(signature, t0, t0)
         _COMPILED[key] = lowered.compile(compiler_options=compiler_options(parts.config))
     return _COMPILED[key]

@@ -60,27 +60,22 @@ def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str |
 
     t_resumed = t_done
     t_compile = time.perf_counter()
-    # A run resumed between two chunk ends (extended from a total that is no multiple of the chunk,
-    # or resumed with another chunk_size) first runs a chunk that stops at the next one, so that
-    # the chunks after it end where evaluations are due.
-    aligned = t_done - t_done % chunk + chunk
-    runners = []  # (last step + 1, program), in order
-    if t_done % chunk and aligned < config.total_steps:
-        runners.append((aligned, compiled_chunk_runner(parts, env, aligned, chunk, states, sharding)))
     if t_done < config.total_steps:  # a finished checkpoint only restores the result
-        runners.append((config.total_steps,
-                        compiled_chunk_runner(parts, env, config.total_steps, chunk, states, sharding)))
+        compiled = compiled_chunk_runner(parts, env, chunk, states, sharding)
     compile_seconds = init_seconds + time.perf_counter() - t_compile
 
     run_seconds = 0.0
     with Recorder(parts, checkpoint_dir, t_done, saved_logs, sweep) as recorder:
         while t_done < config.total_steps:
-            end, compiled = next((e, c) for e, c in runners if t_done < e)
+            # Chunks end at multiples of the chunk length, where evaluations are due; a run resumed
+            # between two (extended from a total that is no multiple of it, or resumed with another
+            # chunk_size) first runs to the next one.
+            end = min(config.total_steps, t_done - t_done % chunk + chunk)
             t_start = time.perf_counter()
-            new_states, log = compiled(states, jnp.int32(t_done))
+            new_states, log = compiled(states, jnp.int32(t_done), jnp.int32(end))
             log = flatten_log(fetch(log))
             run_seconds += time.perf_counter() - t_start
-            n_valid = min(chunk, end - t_done)
+            n_valid = end - t_done
             recorder.record(log, n_valid, t_done + n_valid, new_states.learner.agent,
                             lambda: fetch(new_states))
             states, t_done = new_states, t_done + n_valid

@@ -154,18 +154,19 @@ def _empty_log(parts: Components, env: JaxEnv, state: LoopState, t: jax.Array) -
     return log._replace(env_finite=jnp.ones((), jnp.bool_))
 
 
-def run_chunk(parts: Components, env: JaxEnv, total_steps: int, chunk_size: int,
-              states: LoopState, t0: jax.Array) -> tuple[LoopState, StepLog]:
+def run_chunk(parts: Components, env: JaxEnv, chunk_size: int,
+              states: LoopState, t0: jax.Array, end: jax.Array) -> tuple[LoopState, StepLog]:
     """``chunk_size`` steps from step ``t0`` for all seeds: ``vmap`` over seeds of a ``lax.scan``.
 
-    Steps at or past ``total_steps`` are skipped by a branch, so every chunk has one shape (one
-    compilation) even when ``chunk_size`` does not divide ``total_steps``.
+    Steps at or past ``end`` (an operand: the run's last step + 1, or an earlier chunk end) are
+    skipped by a branch, so every chunk of a run has one shape and one compilation, whatever
+    ``t0`` and ``end`` are.
     """
     ts = t0 + jnp.arange(chunk_size, dtype=jnp.int32)
 
     def one_seed(state: LoopState) -> tuple[LoopState, StepLog]:
         def body(s, t):
-            return jax.lax.cond(t < total_steps, lambda s: env_step(parts, env, s, t),
+            return jax.lax.cond(t < end, lambda s: env_step(parts, env, s, t),
                                 lambda s: (s, _empty_log(parts, env, s, t)), s)
 
         return jax.lax.scan(body, state, ts)
