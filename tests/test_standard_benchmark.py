@@ -666,3 +666,41 @@ def test_update_ab_names_operation_kinds_and_refuses_states_it_cannot_compare():
         update_ab.largest_difference(a, {"w": np.zeros((2, 4)), "b": np.ones(3)})
     with pytest.raises(SystemExit, match="differ in structure"):
         update_ab.largest_difference(a, {"w": np.zeros((2, 3))})
+
+
+def test_a_group_is_claimed_by_one_live_process_and_a_dead_ones_lock_is_taken_over(tmp_path, capsys):
+    import socket
+    import subprocess
+
+    run_dir = str(tmp_path / "g")
+    assert standard_run.claim_group(run_dir) is None
+    lock = os.path.join(run_dir, standard_run.LOCK_NAME)
+    with open(lock) as f:
+        assert json.load(f)["pid"] == os.getpid()
+    standard_run.release_group(run_dir)
+    assert not os.path.exists(lock)
+    # A live process holds it: refused, naming the process.
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        with open(lock, "w") as f:
+            json.dump({"pid": live.pid, "host": socket.gethostname()}, f)
+        assert standard_run.claim_group(run_dir) == f"is being trained by process {live.pid}"
+        # run.py skips a claimed group and goes on with the next one.
+        args = ["pendulum-v1", "--algos", "sac", "--seeds", "1", "--group", "1", "--steps", "40",
+                "--out-root", str(tmp_path), "--no-progress"]
+        os.makedirs(tmp_path / "pendulum-v1" / "sac" / "seeds-0-0")
+        shutil.copy(lock, tmp_path / "pendulum-v1" / "sac" / "seeds-0-0" / standard_run.LOCK_NAME)
+        assert standard_run.main(args) == 0
+        assert f"is being trained by process {live.pid}, skipped" in capsys.readouterr().out
+        assert not os.path.exists(tmp_path / "pendulum-v1" / "sac" / "seeds-0-0" / "evals.json")
+    finally:
+        live.kill()
+        live.wait()
+    # Its process gone, the lock is taken over.
+    assert standard_run.claim_group(run_dir) is None
+    with open(lock) as f:
+        assert json.load(f)["pid"] == os.getpid()
+    # Another host's lock cannot be checked here: left alone, saying how to clear it.
+    with open(lock, "w") as f:
+        json.dump({"pid": 1, "host": "elsewhere"}, f)
+    assert "on host elsewhere (remove" in standard_run.claim_group(run_dir)

@@ -19,7 +19,10 @@ call, each small enough to finish in one sitting, on the episodes a group of 5 m
 Each group is checkpointed after every chunk; rerunning the command resumes an interrupted group
 and skips a finished one (``--force`` starts the selected ones afresh); rerunning it with a larger
 ``--steps`` extends a finished group from its checkpoint (the Gymnasium environments restart an
-episode there, as on any resume). Output under
+episode there, as on any resume). A process claims a group while it trains it (a
+``running.lock`` in its directory; a lock whose process is gone is taken over), so the same
+command started twice at once shares the groups out: each process skips the ones the other is
+training, which fills a CPU that one run of ``--group 1`` leaves partly idle. Output under
 ``--out-root`` (default ``docs/standard``)::
 
     <task>/<algo>/seeds-<first>-<last>/
@@ -27,6 +30,7 @@ episode there, as on any resume). Output under
                         updates/s, the config and the command (and ``earlier_commands``, those
                         of the attempts before it, where they differ)
         checkpoint/     (out of git)
+        running.lock    while a process trains the group (out of git)
 
 ``python benchmarks/standard/report.py`` turns every ``evals.json`` into IQM curves with
 stratified-bootstrap CIs (rliable), probabilities of improvement and a table in docs/STANDARD.md.
@@ -95,6 +99,58 @@ def _attempts(checkpoint_dir: str, now: float, command: str) -> list[dict]:
     with open(ledger, "w") as f:
         json.dump(attempts, f)
     return attempts
+
+
+LOCK_NAME = "running.lock"
+
+
+def claim_group(run_dir: str) -> str | None:
+    """Claim group ``run_dir`` for this process by creating its lock file (``{"pid", "host"}``).
+    Returns ``None`` when claimed, or why not: another live process on this host holds the lock (a
+    lock left by a process that is gone is taken over; one from another host is left alone). Several
+    ``run.py`` processes given the same command thus share its groups out between them."""
+    import socket
+
+    os.makedirs(run_dir, exist_ok=True)
+    lock = os.path.join(run_dir, LOCK_NAME)
+    me = {"pid": os.getpid(), "host": socket.gethostname()}
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                with open(lock) as f:
+                    holder = json.load(f)
+            except (OSError, ValueError):  # being written, or removed, just now
+                return f"is claimed by another process ({lock})"
+            if holder.get("host") != me["host"]:
+                return f"is claimed by process {holder.get('pid')} on host {holder.get('host')} (remove {lock} if it is gone)"
+            if _alive(int(holder.get("pid", -1))):
+                return f"is being trained by process {holder['pid']}"
+            os.remove(lock)  # its process is gone: take it over
+            continue
+        with os.fdopen(fd, "w") as f:
+            json.dump(me, f)
+        return None
+    return f"is claimed by another process ({lock})"
+
+
+def release_group(run_dir: str) -> None:
+    lock = os.path.join(run_dir, LOCK_NAME)
+    if os.path.exists(lock):
+        os.remove(lock)
+
+
+def _alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
 
 
 def finished_run_status(stored, config, checkpoint_dir: str) -> tuple[str, str]:
@@ -177,6 +233,28 @@ def run_group(run_dir: str, task: str, config, command: str) -> dict:
     return payload
 
 
+def _run_or_skip(run_dir: str, args, config, command: str) -> dict | None:
+    """Train the group claimed in ``run_dir``, or extend it, or (finished) skip it: its payload, or
+    ``None`` when skipped."""
+    done = os.path.join(run_dir, "evals.json")
+    if os.path.exists(done) and not args.force:
+        with open(done) as f:
+            stored = type(config).from_dict(json.load(f)["config"])  # JSON holds lists for tuples
+        status, why = finished_run_status(stored, config, os.path.join(run_dir, "checkpoint"))
+        if status == "skip":
+            print(f"{run_dir}: finished, skipped", flush=True)
+            return None
+        if status == "refuse":
+            raise SystemExit(f"{run_dir} {why}; use --force or another --out-root")
+        print(f"{run_dir}: extending its {stored.total_steps} steps to {config.total_steps}", flush=True)
+    if args.force:
+        for name in os.listdir(run_dir):
+            if name != LOCK_NAME:
+                path = os.path.join(run_dir, name)
+                shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+    return run_group(run_dir, args.task, config, command)
+
+
 def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("task", choices=TASKS)
@@ -216,20 +294,16 @@ def main(argv: list[str] | None = None) -> int:
             count = min(args.group, args.seed + args.seeds - first)
             run_dir = group_dir(args.out_root, args.task, algo, first, first + count - 1)
             config = build_config(args.task, algo, first, count, args)
-            done = os.path.join(run_dir, "evals.json")
-            if os.path.exists(done) and not args.force:
-                with open(done) as f:
-                    stored = type(config).from_dict(json.load(f)["config"])  # JSON holds lists for tuples
-                status, why = finished_run_status(stored, config, os.path.join(run_dir, "checkpoint"))
-                if status == "skip":
-                    print(f"{run_dir}: finished, skipped", flush=True)
-                    continue
-                if status == "refuse":
-                    raise SystemExit(f"{run_dir} {why}; use --force or another --out-root")
-                print(f"{run_dir}: extending its {stored.total_steps} steps to {config.total_steps}", flush=True)
-            if args.force and os.path.isdir(run_dir):
-                shutil.rmtree(run_dir)
-            payload = run_group(run_dir, args.task, config, command)
+            busy = claim_group(run_dir)  # first, so that no other process finishes it meanwhile
+            if busy:
+                print(f"{run_dir}: {busy}, skipped", flush=True)
+                continue
+            try:
+                payload = _run_or_skip(run_dir, args, config, command)
+            finally:
+                release_group(run_dir)
+            if payload is None:
+                continue
             finals = ", ".join(f"{r[-1]:.0f}" for r in payload["returns"])
             print(f"{run_dir}: {payload['wall_seconds']:.0f} s, final returns {finals}", flush=True)
     return 0
