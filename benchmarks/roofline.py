@@ -514,7 +514,6 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    import jax  # noqa: F401  (after argparse, so --help is fast)
 
     C.setup_devices(args.devices, args.seeds)  # before JAX's first computation
     C.disable_persistent_cache()

@@ -704,3 +704,36 @@ def test_a_group_is_claimed_by_one_live_process_and_a_dead_ones_lock_is_taken_ov
     with open(lock, "w") as f:
         json.dump({"pid": 1, "host": "elsewhere"}, f)
     assert "on host elsewhere (remove" in standard_run.claim_group(run_dir)
+
+
+def test_halfcheetah_gait_reads_the_torsos_pitch_and_speed_the_env_reports():
+    gait = _load("halfcheetah_gait")
+    by_hand = gait.gait_summary(np.array([[1.0, 2.0], [3.0, 6.0]]), np.array([[0.1, -0.7], [0.6, 0.0]]),
+                                np.array([[1.0, 1.0], [2.0, 4.0]]), tilt=0.5)
+    assert by_hand == pytest.approx({"return": 6.0, "pitch": 0.0, "tilted": 0.5, "speed": 2.0})
+    with pytest.raises(ValueError, match="one \\[episodes, steps\\] shape"):
+        gait.gait_summary(np.zeros((1, 3)), np.zeros((1, 2)), np.zeros((1, 3)), 0.5)
+    # A policy that records what it sees: the observation after step t holds the pitch (obs[1], the
+    # torso's angle) the tool read from the simulator at step t. With zero torques HalfCheetah's
+    # reward is the forward speed alone.
+    seen = []
+
+    def still(obs):
+        seen.append(np.asarray(obs, np.float64))
+        return np.zeros(6, np.float32)
+
+    summary = gait.play(still, seed=7, episodes=1, tilt=0.5)
+    observed_pitch = np.array([o[1] for o in seen[1:]])  # after steps 0 .. 998
+    assert len(seen) == 1000
+    from dmlac_jax.envs import GymnasiumEnv  # replayed, for the last step's observation and the rewards
+    env = GymnasiumEnv("HalfCheetah-v5", seed=7, time_limit="standard")
+    env.reset()
+    pitch, rewards, speed = [], [], []
+    for _ in range(1000):
+        obs, reward, _, _, info = env.env.step(np.zeros(6, np.float32))
+        pitch.append(obs[1]), rewards.append(reward), speed.append(info["x_velocity"])
+    env.close()
+    np.testing.assert_allclose(pitch[:-1], observed_pitch, atol=1e-6)
+    assert summary["pitch"] == pytest.approx(np.mean(pitch), abs=1e-6)
+    assert summary["return"] == pytest.approx(np.sum(speed), rel=1e-9) == pytest.approx(np.sum(rewards))
+    assert summary["speed"] == pytest.approx(np.mean(speed))
