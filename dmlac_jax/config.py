@@ -22,6 +22,7 @@ TERMINATIONS = ("learned", "known", "none")
 POLICY_KINDS = ("gaussian", "deterministic")
 VALUE_KINDS = ("q", "v")
 CRITIC_TARGETS = ("min", "mean")
+CRITIC_SCALES = ("none", "reward")
 MATMUL_PRECISIONS = ("default", "high", "highest")
 REPLAYS = ("auto", "prioritized", "uniform", "original")
 NEW_PRIORITIES = ("max", "error")
@@ -160,6 +161,11 @@ class Config:
     actor_lambda: float | None = None  # None: the H-step objective; a number: lam-weighted over 1..H
     value_kind: str = "q"  # "q" or "v" (the thesis)
     critic_target: str = "min"  # of a random pair of target critics: "min" or "mean"
+    # The critics' output scale (DHMBPO's scaled critic): "none", or "reward": every critic's value is
+    # mu_r / (1 - gamma) + sigma_r / (1 - gamma) * (its network's output), mu_r and sigma_r the
+    # running mean and std of the rewards seen, so the networks' outputs stay of order one while the
+    # values grow to hundreds (which Adam's bounded steps on the output layer reach only slowly).
+    critic_scale: str = "none"
     # Optimism: every imagined reward, and every real reward in the Q targets, gains beta times the
     # model members' spread (the mean over state dimensions of the std over members of their
     # normalised predicted changes), so the policy seeks out what the data does not yet pin down
@@ -447,6 +453,7 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
     for name, options in (("model_kind", MODEL_KINDS), ("model_member", MODEL_MEMBERS),
                           ("termination", TERMINATIONS), ("policy_kind", POLICY_KINDS),
                           ("value_kind", VALUE_KINDS), ("critic_target", CRITIC_TARGETS),
+                          ("critic_scale", CRITIC_SCALES),
                           ("matmul_precision", MATMUL_PRECISIONS)):
         _require(getattr(c, name) in options, name, getattr(c, name), f"must be one of {options}")
     _require(isinstance(c.model_hidden, tuple) and len(c.model_hidden) >= 1
@@ -508,7 +515,7 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
 # mbac-only fields that other algos refuse unless at their default (off); ``Config.preset`` drops
 # a preset's own setting of them under another algo.
 MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction",
-                     "unroll_imagination")
+                     "unroll_imagination", "critic_scale")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,

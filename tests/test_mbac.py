@@ -362,7 +362,8 @@ def test_temperature_moves_towards_the_target_entropy():
         assert np.sign(change) == direction, (log_std, change)
 
 
-def _fill(agent, n=64, seed=0):
+def _fill(agent, n=64, seed=0, reward=None):
+    """``n`` random transitions of a linear world (reward ``-|s|^2``, or the constant ``reward``)."""
     rng = np.random.default_rng(seed)
     state = agent.init(jax.random.PRNGKey(seed))
     buf = agent.replay_buffer
@@ -371,7 +372,8 @@ def _fill(agent, n=64, seed=0):
     for _ in range(n):
         s = rng.normal(size=3).astype(np.float32)
         a = rng.uniform(-2, 2, size=1).astype(np.float32)
-        tr = Transition(jnp.asarray(s), jnp.asarray(a), jnp.float32(-np.sum(s ** 2)), jnp.asarray(s * 0.9 + a[0] * 0.1),
+        r = -np.sum(s ** 2) if reward is None else reward
+        tr = Transition(jnp.asarray(s), jnp.asarray(a), jnp.float32(r), jnp.asarray(s * 0.9 + a[0] * 0.1),
                         jnp.bool_(False))
         state, replay = store(state, replay, tr)
     return state, replay
@@ -557,3 +559,49 @@ def test_an_unrolled_imagination_computes_the_rolled_scans_update():
         Config(algo="mbac", unroll_imagination=1)
     with pytest.raises(ValueError, match="Config.unroll_imagination=.*algo='mbac' only"):
         Config(algo="sac", unroll_imagination=True)
+
+
+def test_a_scaled_critic_maps_its_outputs_by_the_rewards_running_statistics():
+    agent = make_agent(Config(**{**TINY, "critic_scale": "reward", "discount": 0.9}), 3, [-2.0], [2.0])
+    state, replay = _fill(agent)
+    rewards = np.asarray(replay.data.reward[:64], np.float64)
+    center, width = agent.value_scale(state.model.normalizer)
+    assert float(center) == pytest.approx(rewards.mean() / 0.1, rel=1e-5)
+    assert float(width) == pytest.approx(rewards.std() / 0.1, rel=1e-4)  # population std
+    obs, action = jnp.ones((4, 3)), jnp.zeros((4, 1))
+    raw = agent.critic_values(state.critic.params, obs, action)
+    np.testing.assert_allclose(agent.critic_values(state.critic.params, obs, action, (center, width)),
+                               center + width * raw, rtol=1e-6)
+    assert make_agent(Config(**TINY), 3, [-2.0], [2.0]).value_scale(state.model.normalizer) is None  # off
+
+
+def test_a_scaled_critic_starts_at_the_value_of_a_constant_reward():
+    # Every reward is c = -3: Q = c / (1 - gamma) = -30 everywhere. Critics whose networks output 0
+    # are exactly that when scaled, so the update's targets (imagined rewards, scaled bootstraps)
+    # meet their predictions; unscaled, the predictions are 0 and the targets a short return.
+    losses_by_scale = {}
+    for scale in ("reward", "none"):
+        config = Config(**{**TINY, "critic_scale": scale, "discount": 0.9, "lam": 0.5,
+                           "policy_kind": "deterministic", "termination": "none"})
+        agent = make_agent(config, 3, [-2.0], [2.0])
+        state, replay = _fill(agent, reward=-3.0)
+        zero = jax.tree.map(jnp.zeros_like, state.critic.params)
+        state = state.replace(critic=state.critic.replace(params=zero, target_params=zero))
+        _, _, metrics = jax.jit(agent.update_once)(state, replay, jax.random.PRNGKey(1))
+        losses_by_scale[scale] = float(metrics["critic_loss"])
+        target = float(metrics["value_target"])
+        # Unscaled: r + gamma G(s'), G the lam-weighted mean (lam = 0.5) of the bootstrap Q = 0
+        # and the 2-step return c + gamma 0: weights 1/1.5 and 0.5/1.5.
+        unscaled = -3.0 + 0.9 * (0.5 / 1.5) * -3.0
+        assert target == pytest.approx(-30.0 if scale == "reward" else unscaled, abs=1e-2)
+    assert losses_by_scale["reward"] < 1e-6, losses_by_scale
+    # Two critics, each 1/2 (target - 0)^2.
+    assert losses_by_scale["none"] == pytest.approx(2 * 0.5 * unscaled ** 2, rel=1e-4), losses_by_scale
+
+
+def test_critic_scale_is_validated_and_mbacs_alone():
+    with pytest.raises(ValueError, match="Config.critic_scale="):
+        Config(algo="mbac", critic_scale="quantile")
+    with pytest.raises(ValueError, match="Config.critic_scale="):
+        Config(algo="sac", critic_scale="reward")
+    assert Config().critic_scale == "none"

@@ -150,10 +150,25 @@ class MBAC(AgentBase):
 
     # ------------------------------------------------------------------ learning
 
-    def critic_values(self, params, obs: jax.Array, action: jax.Array) -> jax.Array:
-        """``[N, ...]``: every critic member's ``Q(s, a)`` or ``V(s)``."""
+    def value_scale(self, normalizer: Normalizer) -> tuple[jax.Array, jax.Array] | None:
+        """``(center, width)`` the critics' network outputs are mapped by (``critic_scale="reward"``):
+        ``mu_r / (1 - gamma)`` and ``sigma_r / (1 - gamma)`` from the running reward statistics;
+        ``None`` (the outputs are the values) for ``"none"``."""
+        if self.config.critic_scale == "none":
+            return None
+        horizon = 1.0 / (1.0 - self.config.discount)
+        return normalizer.reward.mean[0] * horizon, normalizer.reward.std[0] * horizon
+
+    def critic_values(self, params, obs: jax.Array, action: jax.Array,
+                      scale: tuple[jax.Array, jax.Array] | None = None) -> jax.Array:
+        """``[N, ...]``: every critic member's ``Q(s, a)`` or ``V(s)``: its network's output, or
+        ``center + width * output`` with ``scale`` (:meth:`value_scale`)."""
         apply = self.networks["critic"].apply
-        return apply(params, obs, action) if self.config.value_kind == "q" else apply(params, obs)
+        out = apply(params, obs, action) if self.config.value_kind == "q" else apply(params, obs)
+        if scale is None:
+            return out
+        center, width = scale
+        return center + width * out
 
     def pair_value(self, values: jax.Array, key: jax.Array) -> jax.Array:
         """The min (or mean, ``critic_target``) over a random pair of the members ``[N, ...]``."""
@@ -209,7 +224,8 @@ class MBAC(AgentBase):
         log_alpha = state.temperature.params["log_alpha"]
         alpha = jnp.exp(log_alpha) if self.stochastic else jnp.float32(0.0)
         current_policy = partial(self.policy_sample, state.policy.params)
-        target_critic = partial(self.critic_values, state.critic.target_params)
+        scale = self.value_scale(model.normalizer)
+        target_critic = partial(self.critic_values, state.critic.target_params, scale=scale)
         # Off by default (branch_steps=0, critic_imagined_fraction=0): the replay's draws as they are,
         # and no extra key is drawn, so runs without them are unchanged.
         starts = b.obs  # the actor's start states
@@ -234,13 +250,13 @@ class MBAC(AgentBase):
                 model_step=model_step, unroll=c.unroll_imagination,
                 bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair))
         (critic_loss, _), grads = jax.value_and_grad(losses.ensemble_regression_loss, has_aux=True)(
-            state.critic.params, lambda p: self.critic_values(p, b.obs, b.action), targets)
+            state.critic.params, lambda p: self.critic_values(p, b.obs, b.action, scale), targets)
         critic = gradient_step(state.critic, clip_members(grads, c.grad_clip), opts["critic"])
 
         fixed_critic = jax.lax.stop_gradient(critic.params)
 
         def terminal_value(states, actions, log_probs):
-            values = jnp.mean(self.critic_values(fixed_critic, states, actions), axis=0)
+            values = jnp.mean(self.critic_values(fixed_critic, states, actions, scale), axis=0)
             return values - alpha * log_probs if c.value_kind == "q" else values
 
         (policy_loss, (objective, log_prob)), grads = jax.value_and_grad(
