@@ -161,10 +161,11 @@ class Config:
     actor_lambda: float | None = None  # None: the H-step objective; a number: lam-weighted over 1..H
     value_kind: str = "q"  # "q" or "v" (the thesis)
     critic_target: str = "min"  # of a random pair of target critics: "min" or "mean"
-    # The critics' output scale (DHMBPO's scaled critic): "none", or "reward": every critic's value is
-    # mu_r / (1 - gamma) + sigma_r / (1 - gamma) * (its network's output), mu_r and sigma_r the
-    # running mean and std of the rewards seen, so the networks' outputs stay of order one while the
-    # values grow to hundreds (which Adam's bounded steps on the output layer reach only slowly).
+    # The critics' output scale: "none", or "reward": every critic's value is mu_r / (1 - gamma) +
+    # sigma_r / (1 - gamma) * (its network's output), mu_r and sigma_r the running mean and std of
+    # the rewards seen, so the networks' outputs stay of order one while the values grow to hundreds
+    # (which Adam's bounded steps on the output layer reach only slowly). After DHMBPO's scaled
+    # critic, whose center and width come from smoothed 1% and 99% quantiles of the soft rewards.
     critic_scale: str = "none"
     # Optimism: every imagined reward, and every real reward in the Q targets, gains beta times the
     # model members' spread (the mean over state dimensions of the std over members of their
@@ -478,6 +479,8 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
         _require(c.env in KNOWN_TERMINATIONS, "termination", c.termination,
                  f"needs an env whose termination rule is known ({sorted(KNOWN_TERMINATIONS)}), not {c.env!r}; "
                  "use 'learned', or 'none' for an env that never terminates")
+    _require(c.critic_scale == "none" or c.discount < 1, "critic_scale", c.critic_scale,
+             f"needs discount < 1 (its scale is 1 / (1 - discount); discount={c.discount})")
     _require(is_num(c.disagreement_bonus) and c.disagreement_bonus >= 0, "disagreement_bonus",
              c.disagreement_bonus, "must be a number >= 0")
     _require(is_int(c.branch_steps) and c.branch_steps >= 0, "branch_steps", c.branch_steps,

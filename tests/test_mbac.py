@@ -569,7 +569,7 @@ def test_a_scaled_critic_maps_its_outputs_by_the_rewards_running_statistics():
     assert float(center) == pytest.approx(rewards.mean() / 0.1, rel=1e-5)
     assert float(width) == pytest.approx(rewards.std() / 0.1, rel=1e-4)  # population std
     obs, action = jnp.ones((4, 3)), jnp.zeros((4, 1))
-    raw = agent.critic_values(state.critic.params, obs, action)
+    raw = agent.critic_values(state.critic.params, obs, action, None)
     np.testing.assert_allclose(agent.critic_values(state.critic.params, obs, action, (center, width)),
                                center + width * raw, rtol=1e-6)
     assert make_agent(Config(**TINY), 3, [-2.0], [2.0]).value_scale(state.model.normalizer) is None  # off
@@ -589,6 +589,9 @@ def test_a_scaled_critic_starts_at_the_value_of_a_constant_reward():
         state = state.replace(critic=state.critic.replace(params=zero, target_params=zero))
         _, _, metrics = jax.jit(agent.update_once)(state, replay, jax.random.PRNGKey(1))
         losses_by_scale[scale] = float(metrics["critic_loss"])
+        # The actor's objective over H = 2 imagined steps, c + gamma c + gamma^2 Q: -30 when scaled
+        # (Q = -30); unscaled, Q is near 0 (one critic step from 0) and the objective -5.7.
+        assert float(metrics["policy_loss"]) == pytest.approx(30.0 if scale == "reward" else 5.7, abs=0.1)
         target = float(metrics["value_target"])
         # Unscaled: r + gamma G(s'), G the lam-weighted mean (lam = 0.5) of the bootstrap Q = 0
         # and the 2-step return c + gamma 0: weights 1/1.5 and 0.5/1.5.
@@ -604,4 +607,6 @@ def test_critic_scale_is_validated_and_mbacs_alone():
         Config(algo="mbac", critic_scale="quantile")
     with pytest.raises(ValueError, match="Config.critic_scale="):
         Config(algo="sac", critic_scale="reward")
+    with pytest.raises(ValueError, match="Config.critic_scale=.*needs discount < 1"):
+        Config(algo="mbac", critic_scale="reward", discount=1.0)
     assert Config().critic_scale == "none"

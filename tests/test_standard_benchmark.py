@@ -668,42 +668,60 @@ def test_update_ab_names_operation_kinds_and_refuses_states_it_cannot_compare():
         update_ab.largest_difference(a, {"w": np.zeros((2, 3))})
 
 
-def test_a_group_is_claimed_by_one_live_process_and_a_dead_ones_lock_is_taken_over(tmp_path, capsys):
-    import socket
+def test_a_group_is_claimed_by_one_live_process_and_free_again_when_it_ends(tmp_path, capsys):
     import subprocess
 
     run_dir = str(tmp_path / "g")
-    assert standard_run.claim_group(run_dir) is None
-    lock = os.path.join(run_dir, standard_run.LOCK_NAME)
-    with open(lock) as f:
+    claim, busy = standard_run.claim_group(run_dir)
+    assert busy is None
+    with open(os.path.join(run_dir, standard_run.LOCK_NAME)) as f:
         assert json.load(f)["pid"] == os.getpid()
-    standard_run.release_group(run_dir)
-    assert not os.path.exists(lock)
-    # A live process holds it: refused, naming the process.
-    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    standard_run.release_group(claim)
+    # Another process holds the lock: refused, naming it; run.py skips that group and goes on.
+    holder = ("import fcntl, json, os, sys, time; f = open(sys.argv[1], 'a+'); fcntl.flock(f, fcntl.LOCK_EX); "
+              "f.truncate(0); f.write(json.dumps({'pid': os.getpid(), 'host': 'here'})); f.flush(); "
+              "print('held', flush=True); time.sleep(60)")
+    group = tmp_path / "pendulum-v1" / "sac" / "seeds-0-0"
+    os.makedirs(group)
+    live = subprocess.Popen([sys.executable, "-c", holder, str(group / standard_run.LOCK_NAME)],
+                            stdout=subprocess.PIPE, text=True)
     try:
-        with open(lock, "w") as f:
-            json.dump({"pid": live.pid, "host": socket.gethostname()}, f)
-        assert standard_run.claim_group(run_dir) == f"is being trained by process {live.pid}"
-        # run.py skips a claimed group and goes on with the next one.
+        assert live.stdout.readline().strip() == "held"
+        assert standard_run.claim_group(str(group)) == (None, f"is being trained by process {live.pid} on here")
         args = ["pendulum-v1", "--algos", "sac", "--seeds", "1", "--group", "1", "--steps", "40",
                 "--out-root", str(tmp_path), "--no-progress"]
-        os.makedirs(tmp_path / "pendulum-v1" / "sac" / "seeds-0-0")
-        shutil.copy(lock, tmp_path / "pendulum-v1" / "sac" / "seeds-0-0" / standard_run.LOCK_NAME)
         assert standard_run.main(args) == 0
-        assert f"is being trained by process {live.pid}, skipped" in capsys.readouterr().out
-        assert not os.path.exists(tmp_path / "pendulum-v1" / "sac" / "seeds-0-0" / "evals.json")
+        assert f"is being trained by process {live.pid} on here, skipped" in capsys.readouterr().out
+        assert not os.path.exists(group / "evals.json")
     finally:
         live.kill()
         live.wait()
-    # Its process gone, the lock is taken over.
-    assert standard_run.claim_group(run_dir) is None
-    with open(lock) as f:
-        assert json.load(f)["pid"] == os.getpid()
-    # Another host's lock cannot be checked here: left alone, saying how to clear it.
-    with open(lock, "w") as f:
-        json.dump({"pid": 1, "host": "elsewhere"}, f)
-    assert "on host elsewhere (remove" in standard_run.claim_group(run_dir)
+    # Its process gone (killed: no clean-up of its own), the group is free; so is one whose lock
+    # file a process left empty.
+    claim, busy = standard_run.claim_group(str(group))
+    assert busy is None
+    standard_run.release_group(claim)
+    open(os.path.join(run_dir, standard_run.LOCK_NAME), "w").close()
+    claim, busy = standard_run.claim_group(run_dir)
+    assert busy is None
+    standard_run.release_group(claim)
+
+
+def test_under_force_a_group_another_process_finished_meanwhile_is_not_redone(tmp_path, capsys):
+    import time
+
+    group = tmp_path / "pendulum-v1" / "sac" / "seeds-0-0"
+    os.makedirs(group)
+    with open(group / "evals.json", "w") as f:
+        json.dump({"finished": "by the other process"}, f)
+    later = time.time() + 60  # written after this process's start
+    os.utime(group / "evals.json", (later, later))
+    args = ["pendulum-v1", "--algos", "sac", "--seeds", "1", "--group", "1", "--steps", "40",
+            "--out-root", str(tmp_path), "--no-progress", "--force"]
+    assert standard_run.main(args) == 0
+    assert "finished by another process since this one started, skipped" in capsys.readouterr().out
+    with open(group / "evals.json") as f:
+        assert json.load(f) == {"finished": "by the other process"}
 
 
 def test_halfcheetah_gait_reads_the_torsos_pitch_and_speed_the_env_reports():

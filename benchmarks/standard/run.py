@@ -19,10 +19,11 @@ call, each small enough to finish in one sitting, on the episodes a group of 5 m
 Each group is checkpointed after every chunk; rerunning the command resumes an interrupted group
 and skips a finished one (``--force`` starts the selected ones afresh); rerunning it with a larger
 ``--steps`` extends a finished group from its checkpoint (the Gymnasium environments restart an
-episode there, as on any resume). A process claims a group while it trains it (a
-``running.lock`` in its directory; a lock whose process is gone is taken over), so the same
-command started twice at once shares the groups out: each process skips the ones the other is
-training, which fills a CPU that one run of ``--group 1`` leaves partly idle. Output under
+episode there, as on any resume). A process claims a group while it trains it (an ``flock`` on
+``group.lock`` in its directory, dropped when the process ends however it ends), so the same
+command started twice at once on one machine shares the groups out: each process skips the ones
+the other is training (and under ``--force``, the ones the other finished since it started),
+which fills a CPU that one run of ``--group 1`` leaves partly idle. Output under
 ``--out-root`` (default ``docs/standard``)::
 
     <task>/<algo>/seeds-<first>-<last>/
@@ -30,7 +31,7 @@ training, which fills a CPU that one run of ``--group 1`` leaves partly idle. Ou
                         updates/s, the config and the command (and ``earlier_commands``, those
                         of the attempts before it, where they differ)
         checkpoint/     (out of git)
-        running.lock    while a process trains the group (out of git)
+        group.lock      the lock a process holds while it trains the group (out of git)
 
 ``python benchmarks/standard/report.py`` turns every ``evals.json`` into IQM curves with
 stratified-bootstrap CIs (rliable), probabilities of improvement and a table in docs/STANDARD.md.
@@ -101,56 +102,45 @@ def _attempts(checkpoint_dir: str, now: float, command: str) -> list[dict]:
     return attempts
 
 
-LOCK_NAME = "running.lock"
+LOCK_NAME = "group.lock"
 
 
-def claim_group(run_dir: str) -> str | None:
-    """Claim group ``run_dir`` for this process by creating its lock file (``{"pid", "host"}``).
-    Returns ``None`` when claimed, or why not: another live process on this host holds the lock (a
-    lock left by a process that is gone is taken over; one from another host is left alone). Several
-    ``run.py`` processes given the same command thus share its groups out between them."""
+def claim_group(run_dir: str):
+    """Claim group ``run_dir`` for this process: an exclusive ``flock`` on its lock file, held
+    until :func:`release_group` (the kernel drops it when the process dies, however it dies).
+    Returns ``(handle, None)``, or ``(None, why)`` while another process holds it; the file names
+    its holder (``{"pid", "host"}``). Several ``run.py`` processes given the same command thus
+    share its groups out between them (on one machine: ``flock`` is not shared across hosts on
+    every network file system)."""
+    import fcntl
     import socket
 
     os.makedirs(run_dir, exist_ok=True)
-    lock = os.path.join(run_dir, LOCK_NAME)
-    me = {"pid": os.getpid(), "host": socket.gethostname()}
-    for _ in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            try:
-                with open(lock) as f:
-                    holder = json.load(f)
-            except (OSError, ValueError):  # being written, or removed, just now
-                return f"is claimed by another process ({lock})"
-            if holder.get("host") != me["host"]:
-                return f"is claimed by process {holder.get('pid')} on host {holder.get('host')} (remove {lock} if it is gone)"
-            if _alive(int(holder.get("pid", -1))):
-                return f"is being trained by process {holder['pid']}"
-            os.remove(lock)  # its process is gone: take it over
-            continue
-        with os.fdopen(fd, "w") as f:
-            json.dump(me, f)
-        return None
-    return f"is claimed by another process ({lock})"
-
-
-def release_group(run_dir: str) -> None:
-    lock = os.path.join(run_dir, LOCK_NAME)
-    if os.path.exists(lock):
-        os.remove(lock)
-
-
-def _alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
+    handle = open(os.path.join(run_dir, LOCK_NAME), "a+")
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's live process
-        return True
-    return True
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        try:
+            holder = json.loads(handle.read())
+            who = f"process {holder['pid']} on {holder['host']}"
+        except (ValueError, KeyError, TypeError):  # the holder has not written its name yet
+            who = "another process"
+        handle.close()
+        return None, f"is being trained by {who}"
+    handle.seek(0)
+    handle.truncate()
+    handle.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname()}))
+    handle.flush()
+    return handle, None
+
+
+def release_group(handle) -> None:
+    """Let go of a group claimed by :func:`claim_group` (the file stays; only its lock is held)."""
+    import fcntl
+
+    fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+    handle.close()
 
 
 def finished_run_status(stored, config, checkpoint_dir: str) -> tuple[str, str]:
@@ -233,10 +223,14 @@ def run_group(run_dir: str, task: str, config, command: str) -> dict:
     return payload
 
 
-def _run_or_skip(run_dir: str, args, config, command: str) -> dict | None:
+def _run_or_skip(run_dir: str, args, config, command: str, started: float) -> dict | None:
     """Train the group claimed in ``run_dir``, or extend it, or (finished) skip it: its payload, or
-    ``None`` when skipped."""
+    ``None`` when skipped. Under ``--force`` a group finished after ``started`` (this process's
+    start: by another process of the same command) is skipped, not redone."""
     done = os.path.join(run_dir, "evals.json")
+    if args.force and os.path.exists(done) and os.path.getmtime(done) >= started:
+        print(f"{run_dir}: finished by another process since this one started, skipped", flush=True)
+        return None
     if os.path.exists(done) and not args.force:
         with open(done) as f:
             stored = type(config).from_dict(json.load(f)["config"])  # JSON holds lists for tuples
@@ -289,19 +283,20 @@ def main(argv: list[str] | None = None) -> int:
     from _common import command_line
 
     command = command_line("benchmarks/standard/run.py", argv)
+    started = time.time()
     for algo in args.algos.split(","):
         for first in range(args.seed, args.seed + args.seeds, args.group):
             count = min(args.group, args.seed + args.seeds - first)
             run_dir = group_dir(args.out_root, args.task, algo, first, first + count - 1)
             config = build_config(args.task, algo, first, count, args)
-            busy = claim_group(run_dir)  # first, so that no other process finishes it meanwhile
+            claim, busy = claim_group(run_dir)  # first, so that no other process finishes it meanwhile
             if busy:
                 print(f"{run_dir}: {busy}, skipped", flush=True)
                 continue
             try:
-                payload = _run_or_skip(run_dir, args, config, command)
+                payload = _run_or_skip(run_dir, args, config, command, started)
             finally:
-                release_group(run_dir)
+                release_group(claim)
             if payload is None:
                 continue
             finals = ", ".join(f"{r[-1]:.0f}" for r in payload["returns"])

@@ -159,10 +159,11 @@ class MBAC(AgentBase):
         horizon = 1.0 / (1.0 - self.config.discount)
         return normalizer.reward.mean[0] * horizon, normalizer.reward.std[0] * horizon
 
-    def critic_values(self, params, obs: jax.Array, action: jax.Array,
-                      scale: tuple[jax.Array, jax.Array] | None = None) -> jax.Array:
-        """``[N, ...]``: every critic member's ``Q(s, a)`` or ``V(s)``: its network's output, or
-        ``center + width * output`` with ``scale`` (:meth:`value_scale`)."""
+    def critic_values(self, params, obs: jax.Array, action: jax.Array | None,
+                      scale: tuple[jax.Array, jax.Array] | None) -> jax.Array:
+        """``[N, ...]``: every critic member's ``Q(s, a)`` or ``V(s)``: ``center + width * output``
+        with ``scale`` (:meth:`value_scale` of the agent's normaliser), its network's output with
+        ``None``."""
         apply = self.networks["critic"].apply
         out = apply(params, obs, action) if self.config.value_kind == "q" else apply(params, obs)
         if scale is None:
