@@ -137,13 +137,13 @@ def write_json(path: str, payload: dict[str, Any]) -> None:
     os.makedirs(directory, exist_ok=True)
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
-        json.dump(payload, f, indent=2, default=_json_default)
+        json.dump(payload, f, indent=2, default=json_default)
         f.write("\n")
     os.replace(tmp, path)
     print(f"wrote {path}")
 
 
-def _json_default(x):
+def json_default(x):
     try:
         import numpy as np
 

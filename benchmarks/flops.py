@@ -184,11 +184,11 @@ _IGRAD_SOURCES = {
 }
 
 
-def _forward(term: str, net: str, layers: list[Layer], rows: int, count: int = 1) -> list[Matmul]:
+def forward_matmuls(term: str, net: str, layers: list[Layer], rows: int, count: int = 1) -> list[Matmul]:
     return [Matmul(term, net, l.name, "fwd", rows, l.fan_in, l.fan_out, count) for l in layers]
 
 
-def _backward(term: str, net: str, layers: list[Layer], rows: int, wrt: str) -> list[Matmul]:
+def backward_matmuls(term: str, net: str, layers: list[Layer], rows: int, wrt: str) -> list[Matmul]:
     """Backward matmuls: weight grads when ``wrt == "weights"``, input grads per ``_IGRAD_SOURCES``."""
     out = []
     for l in layers:
@@ -207,31 +207,31 @@ def matmuls(config, obs_dim: int, action_dim: int) -> list[Matmul]:
     if config.algo == "dmlac":
         pi, v, t, r = nets["policy"], nets["value"], nets["transition"], nets["reward"]
         n = config.n_step
-        mm += _forward("model.transition.fwd", "transition", t, b)
-        mm += _backward("model.transition.bwd", "transition", t, b, "weights")
-        mm += _forward("model.reward.fwd", "reward", r, b)
-        mm += _backward("model.reward.bwd", "reward", r, b, "weights")
+        mm += forward_matmuls("model.transition.fwd", "transition", t, b)
+        mm += backward_matmuls("model.transition.bwd", "transition", t, b, "weights")
+        mm += forward_matmuls("model.reward.fwd", "reward", r, b)
+        mm += backward_matmuls("model.reward.bwd", "reward", r, b, "weights")
         for name, layers in (("policy", pi), ("reward", r), ("transition", t), ("value", v)):
-            mm += _forward("policy.fwd", name, layers, b)
-        mm += _backward("policy.bwd_frozen", "value", v, b, "state")
-        mm += _backward("policy.bwd_frozen", "transition", t, b, "action")
-        mm += _backward("policy.bwd_frozen", "reward", r, b, "action")
-        mm += _backward("policy.bwd_policy", "policy", pi, b, "weights")
+            mm += forward_matmuls("policy.fwd", name, layers, b)
+        mm += backward_matmuls("policy.bwd_frozen", "value", v, b, "state")
+        mm += backward_matmuls("policy.bwd_frozen", "transition", t, b, "action")
+        mm += backward_matmuls("policy.bwd_frozen", "reward", r, b, "action")
+        mm += backward_matmuls("policy.bwd_policy", "policy", pi, b, "weights")
         for name, layers in (("policy", pi), ("reward", r), ("transition", t)):
-            mm += _forward("target.imagine", name, layers, b, count=n)
-        mm += _forward("target.bootstrap", "value", v, n * b)
-        mm += _forward("value.fwd", "value", v, b)
-        mm += _backward("value.bwd", "value", v, b, "weights")
+            mm += forward_matmuls("target.imagine", name, layers, b, count=n)
+        mm += forward_matmuls("target.bootstrap", "value", v, n * b)
+        mm += forward_matmuls("value.fwd", "value", v, b)
+        mm += backward_matmuls("value.bwd", "value", v, b, "weights")
     else:
         pi, q = nets["policy"], nets["q"]
-        mm += _forward("critic.target", "policy", pi, b)
-        mm += _forward("critic.target", "q", q, b)
-        mm += _forward("critic.fwd", "q", q, b)
-        mm += _backward("critic.bwd", "q", q, b, "weights")
-        mm += _forward("actor.fwd", "policy", pi, b)
-        mm += _forward("actor.fwd", "q", q, b)
-        mm += _backward("actor.bwd_frozen", "q", q, b, "action")
-        mm += _backward("actor.bwd_policy", "policy", pi, b, "weights")
+        mm += forward_matmuls("critic.target", "policy", pi, b)
+        mm += forward_matmuls("critic.target", "q", q, b)
+        mm += forward_matmuls("critic.fwd", "q", q, b)
+        mm += backward_matmuls("critic.bwd", "q", q, b, "weights")
+        mm += forward_matmuls("actor.fwd", "policy", pi, b)
+        mm += forward_matmuls("actor.fwd", "q", q, b)
+        mm += backward_matmuls("actor.bwd_frozen", "q", q, b, "action")
+        mm += backward_matmuls("actor.bwd_policy", "policy", pi, b, "weights")
     return mm
 
 

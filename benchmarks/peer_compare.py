@@ -119,14 +119,14 @@ def rejax_update_flops(obs_dim: int, action_dim: int, hidden, batch_size: int, n
         return [F.Matmul(m.term, m.net, m.layer, m.kind, m.m, m.k, m.n, m.count * k) for m in mms]
 
     mm: list[F.Matmul] = []
-    mm += F._forward("critic.target", "policy", pi, b)
-    mm += times(F._forward("critic.target", "q", q, b), c)
-    mm += times(F._forward("critic.fwd", "q", q, b), c)
-    mm += times(F._backward("critic.bwd", "q", q, b, "weights"), c)
-    mm += F._forward("actor.fwd", "policy", pi, b)
-    mm += times(F._forward("actor.fwd", "q", q, b), c)
-    mm += times(F._backward("actor.bwd_frozen", "q", q, b, "action"), c)
-    mm += F._backward("actor.bwd_policy", "policy", pi, b, "weights")
+    mm += F.forward_matmuls("critic.target", "policy", pi, b)
+    mm += times(F.forward_matmuls("critic.target", "q", q, b), c)
+    mm += times(F.forward_matmuls("critic.fwd", "q", q, b), c)
+    mm += times(F.backward_matmuls("critic.bwd", "q", q, b, "weights"), c)
+    mm += F.forward_matmuls("actor.fwd", "policy", pi, b)
+    mm += times(F.forward_matmuls("actor.fwd", "q", q, b), c)
+    mm += times(F.backward_matmuls("actor.bwd_frozen", "q", q, b, "action"), c)
+    mm += F.backward_matmuls("actor.bwd_policy", "policy", pi, b, "weights")
     terms: dict[str, int] = {}
     for m in mm:
         terms[m.term] = terms.get(m.term, 0) + m.flops
@@ -604,7 +604,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     if args.worker is not None:
         result = worker(json.loads(args.worker))
-        print(RESULT_TAG + json.dumps(result, default=C._json_default), flush=True)
+        print(RESULT_TAG + json.dumps(result, default=C.json_default), flush=True)
         return 0
 
     sizes = sizes_of(args)

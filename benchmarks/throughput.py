@@ -214,7 +214,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     if args.worker is not None:
         result = worker(json.loads(args.worker))
-        print(RESULT_TAG + json.dumps(result, default=C._json_default), flush=True)
+        print(RESULT_TAG + json.dumps(result, default=C.json_default), flush=True)
         return 0
 
     algos, envs = _csv(args.algos), _csv(args.envs)

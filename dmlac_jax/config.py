@@ -69,8 +69,9 @@ class Config:
 
     # Replay (sections 3.2, 3.3, 4.5).
     # "prioritized", "uniform", "auto" (uniform for mbac, else prioritized), or "original": prioritized
-    # as the thesis' original code ran it (sets the fields of ORIGINAL_REPLAY; a conflicting value of
-    # one of them is a ValueError).
+    # as the thesis' original code ran it (sets the fields of ORIGINAL_REPLAY, including those given
+    # at their defaults, which it cannot tell from unset ones; any other value of one of them is a
+    # ValueError).
     replay: str = "auto"
     replay_capacity: int = 100_000
     per_alpha: float = 0.6
@@ -204,7 +205,9 @@ class Config:
     eval_seed_offset: int = 0
 
     # Host loop and devices.
-    num_devices: int | None = None  # devices to shard seeds over (None: as many local devices as divide num_seeds)
+    # Devices to shard seeds over: the largest count of local devices, at most num_devices (None: all
+    # of them), that divides num_seeds (num_devices=4 with 5 seeds runs on 1 device).
+    num_devices: int | None = None
     chunk_size: int = 250  # environment steps per jitted chunk (progress, checkpoints, NaN checks)
     progress: bool = True
     log_dir: str | None = None  # TensorBoard logs (tensorboardX), one run per seed: <log_dir>/seed-<seed>
@@ -222,8 +225,8 @@ class Config:
         for name in ("policy_hidden", "value_hidden", "sa_hidden", "obs_scale", "reacher_target", "log_std_bounds",
                      "model_hidden", "model_log_var_bounds"):
             value = getattr(self, name)
-            if isinstance(value, list):
-                object.__setattr__(self, name, tuple(value))
+            if isinstance(value, (list, tuple)):
+                object.__setattr__(self, name, tuple(x.item() if isinstance(x, np.generic) else x for x in value))
         if self.replay == "original":
             _apply_original_replay(self)
         validate(self)
@@ -366,9 +369,23 @@ def validate(c: Config) -> None:
              f"is larger than replay_capacity={c.replay_capacity}")
     _require(c.absorbing_transitions <= c.replay_capacity, "absorbing_transitions",
              c.absorbing_transitions, f"is larger than replay_capacity={c.replay_capacity}")
-    for name in ("discount", "lam", "tau"):
+    _require(c.seed + c.num_seeds - 1 < 2**63, "seed", c.seed,
+             f"with num_seeds={c.num_seeds} must keep seed + num_seeds - 1 below 2**63 (a PRNGKey's range)")
+    _require(c.step_offset + c.total_steps < 2**31, "step_offset", c.step_offset,
+             f"plus total_steps={c.total_steps} must stay below 2**31 (steps are counted in int32)")
+    from dmlac_jax.envs.termination import NEVER_TERMINATES
+
+    _require(c.warmup_terminations == 0 or c.env not in NEVER_TERMINATES, "warmup_terminations",
+             c.warmup_terminations, f"waits for terminal states, and env {c.env!r} never terminates "
+             "(its warm-up would last the whole run); use warmup_episodes or learning_starts")
+    _require(c.warmup_episodes == 0 or c.env not in NEVER_TERMINATES or c.time_limit != "none",
+             "warmup_episodes", c.warmup_episodes, f"waits for episodes to end, and on env {c.env!r} with "
+             "time_limit='none' none ever does (its warm-up would last the whole run)")
+    for name in ("discount", "lam"):
         v = getattr(c, name)
         _require(is_num(v) and 0.0 <= v <= 1.0, name, v, "must be a number in [0, 1]")
+    _require(is_num(c.tau) and 0.0 < c.tau <= 1.0, "tau", c.tau,
+             "must be a number in (0, 1] (at 0 the target networks never move)")
     for name in ("policy_lr", "critic_lr", "model_lr", "ou_sigma", "gaussian_sigma", "epsilon_degree"):
         v = getattr(c, name)
         _require(is_num(v) and v > 0, name, v, "must be a positive number")
@@ -384,6 +401,8 @@ def validate(c: Config) -> None:
              f"'original' is the thesis code's replay of DMLAC and DDPG; algo={c.algo!r} has none")
     _require(c.priority_td == "update" or c.algo in ("dmlac", "ddpg"), "priority_td", c.priority_td,
              f"'original' is the thesis code's TD error of DMLAC and DDPG; algo={c.algo!r} has none")
+    _require(is_int(c.rescore_per_step) and 0 <= c.rescore_per_step <= c.replay_capacity, "rescore_per_step",
+             c.rescore_per_step, f"must be an integer in [0, replay_capacity={c.replay_capacity}]")
     # Without scoring stamps the window tells a stream's members by their mass, so an entry that a
     # clipped TD error put at priority exactly 0 (per_eps=0) would never be re-scored.
     _require(not (c.rescore_per_step and c.rescore_order == "window" and c.per_eps == 0
@@ -397,8 +416,6 @@ def validate(c: Config) -> None:
         _require(per_step * c.total_steps < 2**31 - 1, "rescore_order", c.rescore_order,
                  f"'oldest' stamps every priority write with an int32, and {c.total_steps} steps of up to "
                  f"{per_step} writes each would overflow it; use rewrite_sampled=False or fewer steps")
-    _require(is_int(c.rescore_per_step) and 0 <= c.rescore_per_step <= c.replay_capacity, "rescore_per_step",
-             c.rescore_per_step, f"must be an integer in [0, replay_capacity={c.replay_capacity}]")
     _require(is_num(c.per_alpha) and c.per_alpha >= 0, "per_alpha", c.per_alpha, "must be >= 0")
     _require(is_num(c.per_beta) and 0 <= c.per_beta <= 1, "per_beta", c.per_beta, "must be in [0, 1]")
     _require(is_num(c.per_eps) and c.per_eps >= 0, "per_eps", c.per_eps, "must be >= 0")
@@ -438,8 +455,9 @@ def validate(c: Config) -> None:
     _require(c.bias_init in BIAS_INITS, "bias_init", c.bias_init, f"must be one of {sorted(BIAS_INITS)}")
     _require(isinstance(c.embedding, bool), "embedding", c.embedding, "must be a bool")
     _require(isinstance(c.predict_delta, bool), "predict_delta", c.predict_delta, "must be a bool")
-    _require(c.obs_scale is None or (isinstance(c.obs_scale, tuple) and all(is_num(x) for x in c.obs_scale)),
-             "obs_scale", c.obs_scale, "must be None or a tuple of numbers")
+    _require(c.obs_scale is None or (isinstance(c.obs_scale, tuple)
+                                     and all(is_num(x) and math.isfinite(x) and x != 0 for x in c.obs_scale)),
+             "obs_scale", c.obs_scale, "must be None or a tuple of finite non-zero numbers")
     _require(c.reacher_target is None or (isinstance(c.reacher_target, tuple) and len(c.reacher_target) == 2
                                           and all(is_num(x) for x in c.reacher_target)),
              "reacher_target", c.reacher_target, "must be None or an (x, y) pair")

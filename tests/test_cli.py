@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from dmlac_jax.cli import OverrideError, main, parse_overrides, parse_value
-from dmlac_jax.config import Config
+from dmlac_jax.config import PRESETS, Config
 from dmlac_jax.results_io import load_run, run_label
 
 # The in-process CLI runs here meet a started JAX, as any caller after its first computation does
@@ -112,8 +112,8 @@ def test_bad_train_arguments_exit_2(argv, names, tmp_path, capsys):
 def test_presets_lists_every_preset(capsys):
     assert main(["presets"]) == 0
     out = capsys.readouterr().out
-    for name in ("pendulum", "pendulum-episodic", "mountaincar", "reacher", "reacher-transfer"):
-        assert name in out
+    listed = [line.split()[0] for line in out.splitlines() if line.strip() and not line.startswith("`")]
+    assert listed == list(PRESETS) and {"pendulum", "reacher-transfer", "pendulum-v1", "halfcheetah-v5"} <= set(listed)
     assert main(["presets", "mountaincar"]) == 0
     assert Config.from_dict(json.loads(capsys.readouterr().out)) == Config.preset("mountaincar")
 

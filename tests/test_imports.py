@@ -41,10 +41,20 @@ def imports(path: str, known: dict[str, str]) -> tuple[set[str], list[str]]:
                     if a.name.startswith("_"):
                         private.append(f"{node.module}.{a.name}")
     for node in ast.walk(tree):
-        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
+        if (isinstance(node, ast.Attribute) and dotted(node.value) in aliases
                 and node.attr.startswith("_") and not node.attr.startswith("__")):
-            private.append(f"{aliases[node.value.id]}.{node.attr}")
+            private.append(f"{aliases[dotted(node.value)]}.{node.attr}")
     return targets, private
+
+
+def dotted(node: ast.AST) -> str | None:
+    """``a.b.c`` of a name or a chain of attributes on a name, else ``None``."""
+    if isinstance(node, ast.Name):
+        return node.id
+    if isinstance(node, ast.Attribute):
+        base = dotted(node.value)
+        return None if base is None else f"{base}.{node.attr}"
+    return None
 
 
 def graph() -> tuple[dict[str, set[str]], dict[str, list[str]]]:
@@ -89,7 +99,29 @@ def test_no_module_uses_another_modules_private_names():
     assert {k: v for k, v in graph()[1].items() if v} == {}
 
 
-def test_the_checker_sees_a_cycle_and_a_private_import():
+def test_the_benchmarks_use_no_private_names_of_the_package():
+    known = modules()
+    folder = os.path.join(os.path.dirname(ROOT), "benchmarks")
+    found = {}
+    for sub, _, files in os.walk(folder):
+        for name in files:
+            if name.endswith(".py"):
+                private = imports(os.path.join(sub, name), known)[1]
+                if private:
+                    found[os.path.relpath(os.path.join(sub, name), folder)] = private
+    assert found == {}
+
+
+def test_the_checker_sees_a_cycle_and_a_private_import(tmp_path):
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
     edges, _ = graph()
     assert "dmlac_jax.training.setup" in edges["dmlac_jax.training.step"]  # the checker reads real imports
+    source = tmp_path / "user.py"
+    source.write_text("from dmlac_jax.checkpoint import _read, load\n"
+                      "from dmlac_jax import checkpoint as ck\n"
+                      "import dmlac_jax.config\n"
+                      "ck._fill_missing({}, {}); ck.load; dmlac_jax.config._require; ck.__name__\n")
+    targets, private = imports(str(source), modules())
+    assert targets == {"dmlac_jax.checkpoint", "dmlac_jax.config"}
+    assert sorted(private) == ["dmlac_jax.checkpoint._fill_missing", "dmlac_jax.checkpoint._read",
+                               "dmlac_jax.config._require"]

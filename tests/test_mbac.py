@@ -603,9 +603,9 @@ def test_a_scaled_critic_starts_at_the_value_of_a_constant_reward():
 
 
 def test_critic_scale_is_validated_and_mbacs_alone():
-    with pytest.raises(ValueError, match="Config.critic_scale="):
+    with pytest.raises(ValueError, match="Config.critic_scale='quantile': must be one of"):
         Config(algo="mbac", critic_scale="quantile")
-    with pytest.raises(ValueError, match="Config.critic_scale="):
+    with pytest.raises(ValueError, match="Config.critic_scale='reward': applies to algo='mbac' only"):
         Config(algo="sac", critic_scale="reward")
     with pytest.raises(ValueError, match="Config.critic_scale=.*needs discount < 1"):
         Config(algo="mbac", critic_scale="reward", discount=1.0)

@@ -1,6 +1,8 @@
 """train(config): short real runs per environment and algorithm, seeds, determinism, resuming,
 transfer, divergence, and bad input."""
 
+import json
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -238,10 +240,32 @@ def test_divergence_stops_with_a_clear_error_and_keeps_last_checkpoint(tmp_path)
     (dict(td_priority="signed"), "td_priority"), (dict(rescore_per_step=-1), "rescore_per_step"),
     (dict(rescore_per_step=300, replay_capacity=256, batch_size=16), "rescore_per_step"),
     (dict(cpu_vector_width=384), "cpu_vector_width"), (dict(cpu_vector_width=True), "cpu_vector_width"),
+    (dict(rescore_per_step="5", rescore_order="oldest"), "rescore_per_step"),
+    (dict(tau=0.0), "tau"), (dict(obs_scale=(1.0, 0.0, 1.0)), "obs_scale"),
+    (dict(obs_scale=(1.0, float("inf"), 1.0)), "obs_scale"),
+    (dict(seed=2**63 - 1, num_seeds=2), "seed"), (dict(step_offset=2**31 - 10, total_steps=10), "step_offset"),
+    (dict(warmup_terminations=1), "warmup_terminations"),  # env="pendulum" never terminates
+    (dict(env="HalfCheetah-v5", warmup_terminations=1), "warmup_terminations"),
+    (dict(warmup_episodes=1, time_limit="none"), "warmup_episodes"),  # ... and without a limit never ends
 ])
 def test_bad_config_values_name_the_field(overrides, field):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError, match=f"^Config.{field}="):
         Config(**overrides)
+
+
+def test_edges_of_the_new_ranges_are_accepted():
+    Config(tau=1.0)
+    Config(seed=2**63 - 2, num_seeds=2)  # its last seed is 2**63 - 1, a valid PRNGKey
+    Config(step_offset=2**31 - 11, total_steps=10)
+    Config(env="mountaincar", warmup_terminations=1)  # reaching the goal terminates
+    Config(warmup_episodes=1, time_limit="standard")
+
+
+def test_numpy_scalars_inside_tuples_become_python_numbers_and_the_config_saves():
+    c = Config(policy_hidden=tuple(np.array([64, 32])), obs_scale=(np.float32(1.0), np.float32(0.5), 1.0))
+    assert c.policy_hidden == (64, 32) and all(type(w) is int for w in c.policy_hidden)
+    assert all(type(x) is float for x in c.obs_scale)
+    assert Config.from_dict(json.loads(c.to_json())) == c
 
 
 def test_unknown_preset_env_and_field():
@@ -328,6 +352,28 @@ def test_periodic_evaluation_in_the_gymnasium_counterpart():
     np.testing.assert_allclose(returns[:, 1], again, rtol=1e-5)
     with pytest.raises(ValueError, match="eval_env"):
         Config(env="reacher", eval_every=100)
+
+
+def test_chunks_keep_their_length_and_end_at_evaluations():
+    from dmlac_jax.training.jax_loop import chunk_end, chunk_length
+
+    # eval_every sharing no divisor with chunk_size must not shrink every chunk to one step.
+    c = tiny(total_steps=3000, chunk_size=250, eval_every=999, eval_episodes=1)
+    assert chunk_length(c) == 250
+    ends, t = [], 0
+    while t < c.total_steps:
+        t = chunk_end(c, t, chunk_length(c))
+        ends.append(t)
+    assert ends == [250, 500, 750, 999, 1000, 1250, 1500, 1750, 1998, 2000, 2250, 2500, 2750, 2997, 3000]
+    assert chunk_end(tiny(total_steps=90, chunk_size=40), 80, 40) == 90  # no evaluation: the run's end
+    assert chunk_end(tiny(total_steps=90, chunk_size=40), 45, 40) == 80  # resumed between two
+
+
+@pytest.mark.slow
+def test_evaluations_between_chunk_ends_leave_training_as_it_is(pendulum_two_seeds):
+    r = train(tiny(num_seeds=2, seed=3, eval_every=30, eval_episodes=1))  # chunks end at 30, 40, 60, 80
+    assert r.evaluations["step"].tolist() == [30, 60]
+    np.testing.assert_array_equal(r.rewards, pendulum_two_seeds.rewards)
 
 
 @pytest.mark.slow

@@ -56,6 +56,12 @@ KNOWN_TERMINATIONS: dict[str, TerminationFn] = {
 }
 
 
+# Envs whose episodes never end in a terminal state (only a time limit ends them): a warm-up that
+# waits for terminations (``Config.warmup_terminations``) would never end there.
+NEVER_TERMINATES = frozenset({"pendulum", "reacher", "brax:reacher", "brax:halfcheetah", "brax:swimmer",
+                              "Pendulum-v1", "Reacher-v5", "HalfCheetah-v5", "Swimmer-v5", "Pusher-v5"})
+
+
 def known_termination(env: str, obs_scale: Sequence[float] | None = None) -> TerminationFn:
     """The termination rule of ``env`` on the agent's observations (``obs * obs_scale`` when the
     run scales them). Raises ``ValueError`` for an env without a known rule."""

@@ -4,7 +4,6 @@ between chunks."""
 
 from __future__ import annotations
 
-import math
 import time
 
 import jax
@@ -22,10 +21,19 @@ from dmlac_jax.training.state import TrainResult
 
 
 def chunk_length(config: Config) -> int:
-    """Steps per chunk: ``chunk_size`` (at most ``total_steps``), shortened so that chunks end
-    where evaluations are due."""
-    chunk = min(config.chunk_size, config.total_steps)
-    return math.gcd(chunk, config.eval_every) if config.eval_every else chunk
+    """Steps per compiled chunk: ``chunk_size``, at most ``total_steps``."""
+    return min(config.chunk_size, config.total_steps)
+
+
+def chunk_end(config: Config, t_done: int, chunk: int) -> int:
+    """Where the chunk that starts after ``t_done`` steps ends: at the next multiple of ``chunk``,
+    cut short at the next evaluation (a multiple of ``eval_every``) and at ``total_steps``. A
+    chunk cut short skips its remaining steps (:func:`~dmlac_jax.training.step.run_chunk`), so
+    every chunk keeps one compiled shape, whatever ``eval_every`` is."""
+    end = min(config.total_steps, t_done - t_done % chunk + chunk)
+    if config.eval_every:
+        end = min(end, t_done - t_done % config.eval_every + config.eval_every)
+    return end
 
 
 def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str | None,
@@ -67,10 +75,10 @@ def train_jax(config: Config, init: TrainResult | None, *, checkpoint_dir: str |
     run_seconds = 0.0
     with Recorder(parts, checkpoint_dir, t_done, saved_logs, sweep) as recorder:
         while t_done < config.total_steps:
-            # Chunks end at multiples of the chunk length, where evaluations are due; a run resumed
-            # between two (extended from a total that is no multiple of it, or resumed with another
-            # chunk_size) first runs to the next one.
-            end = min(config.total_steps, t_done - t_done % chunk + chunk)
+            # Chunks end at multiples of the chunk length and where evaluations are due; a run
+            # resumed between two (extended from a total that is no multiple of it, or resumed with
+            # another chunk_size) first runs to the next one.
+            end = chunk_end(config, t_done, chunk)
             t_start = time.perf_counter()
             new_states, log = compiled(states, jnp.int32(t_done), jnp.int32(end))
             log = flatten_log(fetch(log))
