@@ -205,7 +205,7 @@ class Config:
     eval_seed_offset: int = 0
 
     # Host loop and devices.
-    # Devices to shard seeds over: the largest count of local devices, at most num_devices (None: all
+    # Devices to shard seeds over: the largest count of jax.devices(), at most num_devices (None: all
     # of them), that divides num_seeds (num_devices=4 with 5 seeds runs on 1 device).
     num_devices: int | None = None
     chunk_size: int = 250  # environment steps per jitted chunk (progress, checkpoints, NaN checks)
@@ -369,15 +369,16 @@ def validate(c: Config) -> None:
              f"is larger than replay_capacity={c.replay_capacity}")
     _require(c.absorbing_transitions <= c.replay_capacity, "absorbing_transitions",
              c.absorbing_transitions, f"is larger than replay_capacity={c.replay_capacity}")
-    _require(c.seed + c.num_seeds - 1 < 2**63, "seed", c.seed,
-             f"with num_seeds={c.num_seeds} must keep seed + num_seeds - 1 below 2**63 (a PRNGKey's range)")
+    _require(c.seed + c.num_seeds - 1 < 2**32, "seed", c.seed,
+             f"with num_seeds={c.num_seeds} must keep seed + num_seeds - 1 below 2**32 (a PRNGKey keeps "
+             "32 bits of its seed, so larger seeds would repeat smaller ones)")
     _require(c.step_offset + c.total_steps < 2**31, "step_offset", c.step_offset,
              f"plus total_steps={c.total_steps} must stay below 2**31 (steps are counted in int32)")
     from dmlac_jax.envs.termination import NEVER_TERMINATES
 
     _require(c.warmup_terminations == 0 or c.env not in NEVER_TERMINATES, "warmup_terminations",
              c.warmup_terminations, f"waits for terminal states, and env {c.env!r} never terminates "
-             "(its warm-up would last the whole run); use warmup_episodes or learning_starts")
+             "(its warm-up would last the whole run); use learning_starts, or warmup_episodes with a time limit")
     _require(c.warmup_episodes == 0 or c.env not in NEVER_TERMINATES or c.time_limit != "none",
              "warmup_episodes", c.warmup_episodes, f"waits for episodes to end, and on env {c.env!r} with "
              "time_limit='none' none ever does (its warm-up would last the whole run)")
@@ -456,7 +457,7 @@ def validate(c: Config) -> None:
     _require(isinstance(c.embedding, bool), "embedding", c.embedding, "must be a bool")
     _require(isinstance(c.predict_delta, bool), "predict_delta", c.predict_delta, "must be a bool")
     _require(c.obs_scale is None or (isinstance(c.obs_scale, tuple)
-                                     and all(is_num(x) and math.isfinite(x) and x != 0 for x in c.obs_scale)),
+                                     and all(is_num(x) and x != 0 for x in c.obs_scale)),
              "obs_scale", c.obs_scale, "must be None or a tuple of finite non-zero numbers")
     _require(c.reacher_target is None or (isinstance(c.reacher_target, tuple) and len(c.reacher_target) == 2
                                           and all(is_num(x) for x in c.reacher_target)),

@@ -41,10 +41,21 @@ def imports(path: str, known: dict[str, str]) -> tuple[set[str], list[str]]:
                     if a.name.startswith("_"):
                         private.append(f"{node.module}.{a.name}")
     for node in ast.walk(tree):
-        if (isinstance(node, ast.Attribute) and dotted(node.value) in aliases
-                and node.attr.startswith("_") and not node.attr.startswith("__")):
-            private.append(f"{aliases[dotted(node.value)]}.{node.attr}")
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+            module = resolve(dotted(node.value), aliases)
+            if module in known:
+                private.append(f"{module}.{node.attr}")
     return targets, private
+
+
+def resolve(name: str | None, aliases: dict[str, str]) -> str | None:
+    """The module that ``name`` (``alias`` or ``alias.sub.module``) stands for, through ``aliases``."""
+    parts = [] if name is None else name.split(".")
+    for n in range(len(parts), 0, -1):  # the longest aliased prefix: ``import a.b`` binds ``a.b`` here
+        head = ".".join(parts[:n])
+        if head in aliases:
+            return ".".join([aliases[head], *parts[n:]])
+    return None
 
 
 def dotted(node: ast.AST) -> str | None:
@@ -120,8 +131,10 @@ def test_the_checker_sees_a_cycle_and_a_private_import(tmp_path):
     source.write_text("from dmlac_jax.checkpoint import _read, load\n"
                       "from dmlac_jax import checkpoint as ck\n"
                       "import dmlac_jax.config\n"
-                      "ck._fill_missing({}, {}); ck.load; dmlac_jax.config._require; ck.__name__\n")
+                      "import dmlac_jax as dj\n"
+                      "ck._fill_missing({}, {}); ck.load; dmlac_jax.config._require; ck.__name__\n"
+                      "dj.training.setup._SHARED_BRANCH; dj.config.validate\n")
     targets, private = imports(str(source), modules())
-    assert targets == {"dmlac_jax.checkpoint", "dmlac_jax.config"}
+    assert targets == {"dmlac_jax", "dmlac_jax.checkpoint", "dmlac_jax.config"}
     assert sorted(private) == ["dmlac_jax.checkpoint._fill_missing", "dmlac_jax.checkpoint._read",
-                               "dmlac_jax.config._require"]
+                               "dmlac_jax.config._require", "dmlac_jax.training.setup._SHARED_BRANCH"]

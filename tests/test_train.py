@@ -243,7 +243,7 @@ def test_divergence_stops_with_a_clear_error_and_keeps_last_checkpoint(tmp_path)
     (dict(rescore_per_step="5", rescore_order="oldest"), "rescore_per_step"),
     (dict(tau=0.0), "tau"), (dict(obs_scale=(1.0, 0.0, 1.0)), "obs_scale"),
     (dict(obs_scale=(1.0, float("inf"), 1.0)), "obs_scale"),
-    (dict(seed=2**63 - 1, num_seeds=2), "seed"), (dict(step_offset=2**31 - 10, total_steps=10), "step_offset"),
+    (dict(seed=2**32 - 1, num_seeds=2), "seed"), (dict(step_offset=2**31 - 10, total_steps=10), "step_offset"),
     (dict(warmup_terminations=1), "warmup_terminations"),  # env="pendulum" never terminates
     (dict(env="HalfCheetah-v5", warmup_terminations=1), "warmup_terminations"),
     (dict(warmup_episodes=1, time_limit="none"), "warmup_episodes"),  # ... and without a limit never ends
@@ -255,7 +255,7 @@ def test_bad_config_values_name_the_field(overrides, field):
 
 def test_edges_of_the_new_ranges_are_accepted():
     Config(tau=1.0)
-    Config(seed=2**63 - 2, num_seeds=2)  # its last seed is 2**63 - 1, a valid PRNGKey
+    Config(seed=2**32 - 2, num_seeds=2)  # its last seed is 2**32 - 1, the largest distinct PRNGKey
     Config(step_offset=2**31 - 11, total_steps=10)
     Config(env="mountaincar", warmup_terminations=1)  # reaching the goal terminates
     Config(warmup_episodes=1, time_limit="standard")
@@ -360,6 +360,7 @@ def test_chunks_keep_their_length_and_end_at_evaluations():
     # eval_every sharing no divisor with chunk_size must not shrink every chunk to one step.
     c = tiny(total_steps=3000, chunk_size=250, eval_every=999, eval_episodes=1)
     assert chunk_length(c) == 250
+    assert chunk_length(tiny(chunk_size=250, eval_every=50, eval_episodes=1)) == 50  # no longer than needed
     ends, t = [], 0
     while t < c.total_steps:
         t = chunk_end(c, t, chunk_length(c))
@@ -370,8 +371,17 @@ def test_chunks_keep_their_length_and_end_at_evaluations():
 
 
 @pytest.mark.slow
-def test_evaluations_between_chunk_ends_leave_training_as_it_is(pendulum_two_seeds):
-    r = train(tiny(num_seeds=2, seed=3, eval_every=30, eval_episodes=1))  # chunks end at 30, 40, 60, 80
+def test_evaluations_between_chunk_ends_leave_training_as_it_is(pendulum_two_seeds, monkeypatch):
+    from dmlac_jax.training import jax_loop
+    from dmlac_jax.training.recorder import Recorder
+
+    compiled_lengths, chunks = [], []
+    runner, record = jax_loop.compiled_chunk_runner, Recorder.record
+    monkeypatch.setattr(jax_loop, "compiled_chunk_runner",
+                        lambda parts, env, n, *a: compiled_lengths.append(n) or runner(parts, env, n, *a))
+    monkeypatch.setattr(Recorder, "record", lambda self, log, n, *a: chunks.append(n) or record(self, log, n, *a))
+    r = train(tiny(num_seeds=2, seed=3, chunk_size=40, eval_every=30, eval_episodes=1))
+    assert compiled_lengths == [30] and chunks == [30, 30, 20]  # (gcd(40, 30) = 10 would be 8 chunks)
     assert r.evaluations["step"].tolist() == [30, 60]
     np.testing.assert_array_equal(r.rewards, pendulum_two_seeds.rewards)
 

@@ -21,8 +21,8 @@ from dmlac_jax.training.state import TrainResult
 
 
 def chunk_length(config: Config) -> int:
-    """Steps per compiled chunk: ``chunk_size``, at most ``total_steps``."""
-    return min(config.chunk_size, config.total_steps)
+    """Steps per compiled chunk: ``chunk_size``, at most ``total_steps`` and ``eval_every``."""
+    return min(config.chunk_size, config.total_steps, config.eval_every or config.chunk_size)
 
 
 def chunk_end(config: Config, t_done: int, chunk: int) -> int:
