@@ -2,16 +2,23 @@
 sizes, replay, exploration and schedules; only ``total_steps`` shortened to the warm-up and six
 steps of U = 10 updates) against figures stored in ``tests/data/thesis_presets.json``. A change
 that alters what a preset computes (an option that is not off by default, a reordered random
-draw, another loss) moves these figures by far more than the tolerance, which only absorbs float
-rounding of another CPU's vector units: the runs stop after 60 updates because longer ones
-amplify that rounding through the replay's draws (after 140 updates two x86 CPUs differed by up to 0.8%
-in the parameters while 256- and 512-bit vectors on one CPU agree to 1e-8).
+draw, another loss) moves these figures by far more than the tolerance.
+
+The figures depend on the CPU's vector unit: where the CPU has fused multiply-adds XLA contracts
+``a*b + c`` into one rounding, and a replay draw or an Adam step on a near-zero gradient turns such
+a rounding difference into another path (seed 1 of the 3-step Pendulum run ends 4% apart in its
+parameters between SSE and AVX2 code on one CPU). So on x86 each run goes in a fresh process with
+XLA's code limited to SSE4.2 (``--xla_cpu_max_isa``, no fused multiply-adds), which every x86-64
+CPU in use has; the tolerance absorbs what remains (the matrix-product library's own kernels).
+The runs stop after 60 updates because longer ones amplify even that through the replay's draws.
 
 Regenerate the file only for an intended change of the presets' numbers:
 ``python tests/test_thesis_presets_unchanged.py --write``."""
 
 import json
 import os
+import platform
+import subprocess
 import sys
 
 import jax
@@ -45,19 +52,56 @@ def fingerprint(name: str) -> dict:
     }
 
 
+# The vector ISA XLA may use for the guarded runs, where the CPU has a choice (x86).
+PINNED_ISA = "SSE4_2" if platform.machine().lower() in ("x86_64", "amd64") else None
+
+
+def pinned_fingerprint(name: str) -> dict:
+    """``fingerprint(name)`` computed in a fresh process whose XLA emits ``PINNED_ISA`` code
+    (XLA reads its flags once, at start-up, so the process that runs the tests cannot)."""
+    env = dict(os.environ)
+    if PINNED_ISA is not None:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_cpu_max_isa={PINNED_ISA}").strip()
+    out = subprocess.run([sys.executable, os.path.abspath(__file__), "--fingerprint", name],
+                         env=env, capture_output=True, text=True, timeout=600)
+    if out.returncode != 0:
+        raise RuntimeError(f"the fingerprint run of {name} failed:\n{out.stderr[-4000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_the_pinned_isa_has_no_fused_multiply_add():
+    """A process given the pinned flag rounds ``a*b + c`` twice, as numpy does, on all 4,096
+    entries (fused, a quarter of them would round otherwise), so the flag reaches XLA."""
+    if PINNED_ISA is None:
+        pytest.skip("no ISA choice on this architecture")
+    code = ("import sys, numpy as np, jax\n"
+            "a, b, c = np.random.default_rng(0).standard_normal((3, 4096)).astype(np.float32)\n"
+            "got = np.asarray(jax.jit(lambda a, b, c: a * b + c)(a, b, c))\n"
+            "print(int((got == (a * b) + c).sum()), int((got == (a.astype(np.float64) * b + c)"
+            ".astype(np.float32)).sum()))")
+    env = {**os.environ, "XLA_FLAGS": f"--xla_cpu_max_isa={PINNED_ISA}"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    twice, fused = map(int, out.stdout.split())
+    assert twice == 4096
+    assert fused < 4096  # the inputs tell the two roundings apart
+
+
 @pytest.mark.parametrize("name", sorted(RUNS))
 def test_thesis_preset_gives_the_stored_numbers(name):
     with open(DATA) as f:
         expected = json.load(f)[name]
-    got = fingerprint(name)
+    got = pinned_fingerprint(name)
     assert got["episodes"] == expected["episodes"]
     np.testing.assert_allclose(got["warmup_rewards_sum"], expected["warmup_rewards_sum"], rtol=1e-6)
     np.testing.assert_allclose(got["cumulative_reward"], expected["cumulative_reward"], rtol=1e-5)
     np.testing.assert_allclose(got["abs_param_sum"], expected["abs_param_sum"], rtol=1e-5)
 
 
-if __name__ == "__main__" and "--write" in sys.argv:
-    values = {name: fingerprint(name) for name in sorted(RUNS)}
+if __name__ == "__main__" and "--fingerprint" in sys.argv:
+    print(json.dumps(fingerprint(sys.argv[sys.argv.index("--fingerprint") + 1])))
+elif __name__ == "__main__" and "--write" in sys.argv:
+    values = {name: pinned_fingerprint(name) for name in sorted(RUNS)}
     with open(DATA, "w") as f:
         json.dump(values, f, indent=1)
     print(json.dumps(values, indent=1))
