@@ -610,3 +610,33 @@ def test_critic_scale_is_validated_and_mbacs_alone():
     with pytest.raises(ValueError, match="Config.critic_scale=.*needs discount < 1"):
         Config(algo="mbac", critic_scale="reward", discount=1.0)
     assert Config().critic_scale == "none"
+
+
+def _mbac_md_defaults() -> dict[str, str]:
+    """``{field: default text}`` from docs/MBAC.md's table: every "`field` (default)" in its last
+    column, the default cut at a ':' or ';' that explains it ("None: -dim A", "0: off")."""
+    import os
+    import re
+    path = os.path.join(os.path.dirname(__file__), os.pardir, "docs", "MBAC.md")
+    rows = [line for line in open(path) if line.startswith("| ") and line.count("|") >= 4]
+    found = {}
+    for row in rows:
+        cell = row.rstrip().rstrip("|").rsplit("|", 1)[-1]
+        for m in re.finditer(r"`(\w+)` \(", cell):
+            depth, i = 1, m.end()
+            while depth:
+                depth += {"(": 1, ")": -1}.get(cell[i], 0)
+                i += 1
+            found[m.group(1)] = re.split(r"[:;]", cell[m.end():i - 1])[0].strip()
+    return found
+
+
+def test_the_docs_table_gives_each_fields_true_default():
+    """docs/MBAC.md's table of mbac's fields states each default as Config has it."""
+    import ast
+    documented = _mbac_md_defaults()
+    assert {"ensemble_size", "model_lr", "alpha_lr", "init_temperature", "log_std_bounds", "n_step",
+            "lam", "tau", "critic_scale", "matmul_precision"} <= set(documented)
+    for field, text in documented.items():
+        assert hasattr(Config, field), field
+        assert ast.literal_eval(text) == getattr(Config, field), (field, text, getattr(Config, field))
