@@ -385,6 +385,9 @@ def validate(c: Config) -> None:
     for name in ("discount", "lam"):
         v = getattr(c, name)
         _require(is_num(v) and 0.0 <= v <= 1.0, name, v, "must be a number in [0, 1]")
+    _require(c.discount < 1 or c.env not in NEVER_TERMINATES, "discount", c.discount,
+             f"must be < 1 on env {c.env!r}, which never terminates: at 1 every value target bootstraps on and the "
+             "values grow without bound")
     _require(is_num(c.tau) and 0.0 < c.tau <= 1.0, "tau", c.tau,
              "must be a number in (0, 1] (at 0 the target networks never move)")
     for name in ("policy_lr", "critic_lr", "model_lr", "ou_sigma", "gaussian_sigma", "epsilon_degree"):

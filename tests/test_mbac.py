@@ -608,7 +608,7 @@ def test_critic_scale_is_validated_and_mbacs_alone():
     with pytest.raises(ValueError, match="Config.critic_scale='reward': applies to algo='mbac' only"):
         Config(algo="sac", critic_scale="reward")
     with pytest.raises(ValueError, match="Config.critic_scale=.*needs discount < 1"):
-        Config(algo="mbac", critic_scale="reward", discount=1.0)
+        Config(algo="mbac", env="mountaincar", critic_scale="reward", discount=1.0)
     assert Config().critic_scale == "none"
 
 

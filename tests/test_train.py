@@ -247,6 +247,7 @@ def test_divergence_stops_with_a_clear_error_and_keeps_last_checkpoint(tmp_path)
     (dict(warmup_terminations=1), "warmup_terminations"),  # env="pendulum" never terminates
     (dict(env="HalfCheetah-v5", warmup_terminations=1), "warmup_terminations"),
     (dict(warmup_episodes=1, time_limit="none"), "warmup_episodes"),  # ... and without a limit never ends
+    (dict(discount=1.0), "discount"), (dict(env="HalfCheetah-v5", discount=1.0), "discount"),
 ])
 def test_bad_config_values_name_the_field(overrides, field):
     with pytest.raises(ValueError, match=f"^Config.{field}="):
@@ -259,6 +260,7 @@ def test_edges_of_the_new_ranges_are_accepted():
     Config(step_offset=2**31 - 11, total_steps=10)
     Config(env="mountaincar", warmup_terminations=1)  # reaching the goal terminates
     Config(warmup_episodes=1, time_limit="standard")
+    Config(env="mountaincar", discount=1.0)  # its episodes end at the goal
 
 
 def test_numpy_scalars_inside_tuples_become_python_numbers_and_the_config_saves():
