@@ -605,6 +605,16 @@ def test_the_recorded_command_line_reads_back_as_the_arguments_it_ran_with():
     assert shlex.split(peer.command_line("peer_sbx.py", argv))[1:] == ["benchmarks/standard/peer_sbx.py", *argv]
 
 
+def test_the_sbx_peer_without_sbx_stops_before_training_and_says_where_it_lives(tmp_path):
+    import importlib.util
+
+    if importlib.util.find_spec("sbx") is not None:
+        pytest.skip("sbx is installed here")
+    with pytest.raises(SystemExit, match="^sbx-rl is not installed in this Python; the sbx venv: benchmarks/README.md$"):
+        peer_sbx.main(["halfcheetah-v5", "--seeds", "1", "--out-root", str(tmp_path)])
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
 def test_an_algorithm_with_fewer_seeds_so_far_is_listed_apart_not_compared(tmp_path):
     """SAC and DDPG ran seeds 100-104, mbac only 100 so far: the comparison keeps the five seeds
     and mbac's seed is listed beside theirs; one seed of mbac outside the others' keeps the old

@@ -34,6 +34,7 @@ imports only gymnasium, numpy, sbx and ``_peer.py``: it runs without this librar
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
 import sys
@@ -76,8 +77,10 @@ def train_seed(task: str, seed: int, index: int, s: dict) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = make_parser(__doc__, SAC_SETTINGS).parse_args(argv)
     s = settings(args.task, args.steps)
-    import sbx
-
+    try:  # the versions the group's evals.json records; sbx missing stops here, before any training
+        versions = {pkg: importlib.metadata.version(pkg) for pkg in ("sbx-rl", "gymnasium", "mujoco")}
+    except importlib.metadata.PackageNotFoundError as e:
+        raise SystemExit(f"{e.name} is not installed in this Python; the sbx venv: benchmarks/README.md") from e
     command = command_line("peer_sbx.py", argv if argv is not None else sys.argv[1:])
     for seeds in groups(args.seed, args.seeds, args.group):
         run_dir = group_dir(args.out_root, args.task, ALGO, seeds)
@@ -102,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             "wall_seconds": sum(r["wall_seconds"] for r in done),
             "run_seconds": sum(r["train_seconds"] for r in done), "compile_seconds": None,
             "updates": updates, "updates_per_second": float(np.median([updates / r["train_seconds"] for r in done])),
-            "config": {**s, "sbx": sbx.__version__}, "command": command,
+            "config": {**s, **versions}, "command": command,
         }
         write_group(run_dir, payload)
         finals = ", ".join(f"{r['returns'][-1]:.0f}" for r in done)
