@@ -74,7 +74,7 @@ def test_the_pinned_isa_has_no_fused_multiply_add():
     entries (fused, a quarter of them would round otherwise), so the flag reaches XLA."""
     if PINNED_ISA is None:
         pytest.skip("no ISA choice on this architecture")
-    code = ("import sys, numpy as np, jax\n"
+    code = ("import numpy as np, jax\n"
             "a, b, c = np.random.default_rng(0).standard_normal((3, 4096)).astype(np.float32)\n"
             "got = np.asarray(jax.jit(lambda a, b, c: a * b + c)(a, b, c))\n"
             "print(int((got == (a * b) + c).sum()), int((got == (a.astype(np.float64) * b + c)"
