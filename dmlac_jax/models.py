@@ -206,6 +206,22 @@ class ModelEnsemble:
             continuation = p_continue if self.learned_termination else jnp.ones_like(p_continue)
         return next_obs, reward, continuation
 
+    def member_step(self, params: Any, normalizer: Normalizer, obs: jax.Array,
+                    action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Member ``k``'s mean prediction on its own rows ``obs [K, N, S]``, ``action [K, N, A]``,
+        without noise or optimism bonus: ``(next_obs [K, N, S], reward [K, N], continuation
+        [K, N])``, the continuation its own ``P(not terminated)`` (or the known rule, or 1)."""
+        means, _, logits = self.apply_members(params, normalizer, obs, action)
+        next_obs, reward = self.decode(normalizer, obs, means)
+        if self.termination_env is not None:
+            terminated = known_termination(self.termination_env, self.obs_scale)(next_obs)
+            continuation = 1.0 - terminated.astype(next_obs.dtype)
+        elif self.learned_termination:
+            continuation = jax.nn.sigmoid(logits)
+        else:
+            continuation = jnp.ones_like(reward)
+        return next_obs, reward, continuation
+
     @staticmethod
     def disagreement(means: jax.Array) -> jax.Array:
         """``[N]``: the members' spread ``mean_i std_k mu_ki`` of their predicted changes ``means

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from dmlac_jax import distributions, losses
+from dmlac_jax import distributions, losses, planning
 from dmlac_jax.agents.common import AgentBase, NetState, adam, clip_members, gradient_step, init_net, soft_update
 from dmlac_jax.models import ModelEnsemble, ModelState, Normalizer
 from dmlac_jax.networks import CriticEnsemble, GaussianPolicy, Policy, ValueEnsemble
@@ -135,11 +135,42 @@ class MBAC(AgentBase):
         return distributions.sample(key, mean, log_std, *self.action_bounds)
 
     def act(self, state: MBACState, obs: jax.Array) -> jax.Array:
-        """The deterministic (evaluation) action: ``squash(mean(s))``, or ``mu(s)``."""
+        """The deterministic (evaluation) action: the policy's (:meth:`policy_action`), or with
+        ``plan_horizon > 0`` the planner's (:meth:`planned_action`)."""
+        if self.config.plan_horizon:
+            return self.planned_action(state, obs)
+        return self.policy_action(state, obs)
+
+    def policy_action(self, state: MBACState, obs: jax.Array) -> jax.Array:
+        """The policy's deterministic action ``squash(mean(s))``, or ``mu(s)``, for ``obs [..., S]``."""
         if not self.stochastic:
             return self.networks["policy"].apply(state.policy.params, obs)
         mean, _ = self.networks["policy"].apply(state.policy.params, obs)
         return distributions.mode(mean, *self.action_bounds)
+
+    def planned_action(self, state: MBACState, obs: jax.Array) -> jax.Array:
+        """``[..., A]``: the best of ``plan_candidates`` first actions, each scored by ``plan_horizon``-step
+        rollouts of the policy through every model member's mean prediction, bootstrapped by the
+        mean of the critics (:func:`~dmlac_jax.planning.rollout_action`). The candidates besides
+        the policy's action are drawn from a fixed key: the action is a deterministic function of
+        ``obs``. Each of ``obs [..., S]`` is planned for on its own."""
+        c = self.config
+        params = jax.lax.stop_gradient(state.model.params)
+        normalizer = state.model.normalizer
+        scale = self.value_scale(normalizer)
+        policy = partial(self.policy_action, state)
+
+        def terminal_value(states):
+            actions = policy(states) if c.value_kind == "q" else None
+            return jnp.mean(self.critic_values(state.critic.params, states, actions, scale), axis=0)
+
+        low, high = self.action_bounds
+        search = partial(planning.rollout_action, key=jax.random.key(c.seed), low=low, high=high,
+                         horizon=c.plan_horizon, candidates=c.plan_candidates, discount=c.discount,
+                         members=c.ensemble_size, policy=policy, terminal_value=terminal_value,
+                         member_step=partial(self.model.member_step, params, normalizer))
+        flat = obs.reshape((-1, obs.shape[-1]))
+        return jax.vmap(search)(flat).reshape(obs.shape[:-1] + (len(low),))
 
     def behaviour_action(self, state: MBACState, obs: jax.Array, key: jax.Array) -> jax.Array:
         """A sample of a Gaussian policy; the deterministic policy's action (then exploration)."""

@@ -1,0 +1,89 @@
+#!/usr/bin/env python
+"""What acting by rollouts (``plan_horizon``) buys and costs: the same final policies of a finished
+group of ``run.py``, on the same evaluation episodes, acting by the policy and by rollouts through
+their own models at several horizons.
+
+Usage::
+
+    python benchmarks/standard/plan_compare.py GROUP_DIR [--horizons 0,10,30,50] [--candidates 16]
+                                               [--steps 2000,7000,10000] [--episodes 10] [--json OUT]
+
+``GROUP_DIR`` is a ``<task>/mbac/seeds-*`` directory with its checkpoint. Seed ``i`` of the group
+plays, at each of ``--steps``, the protocol's evaluation episodes of that step (its place ``p``
+meets env seed 10,000 + t + p, as ``run.py``'s evaluation at step ``t``), once per horizon (0: the
+policy acts). Prints, per horizon, the IQM over the seeds (rliable) and the mean at every step,
+and the seconds the evaluations took (one ``evaluate_policy`` call per step, seeds in lockstep, after
+a compile); ``--json`` writes them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+_ROOT = os.path.dirname(os.path.dirname(_HERE))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("group_dir")
+    ap.add_argument("--horizons", default="0,10,30,50")
+    ap.add_argument("--candidates", type=int, default=16)
+    ap.add_argument("--steps", default="10000")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    sys.path.insert(0, _ROOT)
+    from rliable import metrics
+
+    from dmlac_jax import load_result
+    from dmlac_jax.config import eval_env_id
+    from dmlac_jax.evaluation import evaluate_policy
+    from dmlac_jax.training.recorder import EVAL_SEED_BASE
+
+    checkpoint_dir = os.path.join(args.group_dir, "checkpoint")
+    if not os.path.isdir(checkpoint_dir):
+        raise SystemExit(f"{args.group_dir}: no checkpoint directory (a finished group of run.py has one)")
+    result = load_result(checkpoint_dir)
+    if result.config.algo != "mbac":
+        raise SystemExit(f"{args.group_dir}: algo {result.config.algo!r}; acting by rollouts is mbac's")
+    horizons = [int(h) for h in args.horizons.split(",")]
+    steps = [int(t) for t in args.steps.split(",")]
+    offsets = [result.config.eval_seed_offset + i for i in range(result.config.num_seeds)]
+    env_id = eval_env_id(result.config)
+    out = {"group_dir": os.path.relpath(args.group_dir, _ROOT), "trained_steps": int(result.rewards.shape[1]),
+           "seeds": [result.config.seed + i for i in range(result.config.num_seeds)],
+           "candidates": args.candidates, "episodes": args.episodes, "steps": steps,
+           "command": "python " + " ".join([os.path.relpath(os.path.abspath(__file__), _ROOT)] + sys.argv[1:]),
+           "horizons": {}}
+    for h in horizons:
+        config = dataclasses.replace(result.config, plan_horizon=h, plan_candidates=args.candidates)
+        evaluate_policy(config, result.agent, result.obs_dim, result.action_low, env_id, 1,
+                        seed=EVAL_SEED_BASE + steps[0], seed_offsets=offsets)  # compiles
+        rows, seconds = [], []
+        for t in steps:
+            start = time.perf_counter()
+            rows.append(evaluate_policy(config, result.agent, result.obs_dim, result.action_low, env_id,
+                                        args.episodes, seed=EVAL_SEED_BASE + t, seed_offsets=offsets))
+            seconds.append(time.perf_counter() - start)
+        returns = np.array(rows)  # [steps, seeds]
+        iqm = [float(metrics.aggregate_iqm(r)) for r in returns]
+        out["horizons"][str(h)] = {"iqm": np.round(iqm, 2).tolist(), "mean": returns.mean(axis=1).round(2).tolist(),
+                                   "per_seed": returns.round(2).tolist(), "seconds": np.round(seconds, 1).tolist()}
+        print(f"horizon {h:3d}: IQM " + ", ".join(f"{t}: {v:.1f}" for t, v in zip(steps, iqm))
+              + f"; {np.median(seconds):.1f} s per evaluation (median)", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,59 @@
+"""Acting by rollouts through the learned model (``Config.plan_horizon > 0``): one step of policy
+improvement at the state being acted in (the rollout algorithm, Bertsekas 1997; Tesauro and
+Galperin 1996), with the model ensemble's members as the rollouts' worlds (PETS' trajectory
+sampling, Chua et al. 2018, with each member's mean prediction).
+
+At ``s``, each of ``N`` candidate first actions ``a^i`` (the policy's own action and ``N - 1`` others)
+is scored, in each member ``k`` of the ensemble, by the return of taking it and then following the
+policy for ``H - 1`` steps through that member, bootstrapped by the critics:
+
+    G_k(a^i) = r_0 + sum_{1<=j<H} gamma^j C_j r_j + gamma^H C_H v(s_H),   a_0 = a^i, a_j = pi(s_j),
+
+with ``(s_{j+1}, r_j, c_j)`` member ``k``'s mean prediction and ``C_j = prod_{l<j} c_l``. The action
+taken is the candidate of the highest ``mean_k G_k``. With an exact model the result is never worse
+than the policy (the policy's action is a candidate, and the return that follows is the policy's).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import chex
+import jax
+import jax.numpy as jnp
+
+
+def rollout_values(first_actions: jax.Array, obs: jax.Array, horizon: int, discount: float, members: int, *,
+                   policy: Callable, member_step: Callable, terminal_value: Callable) -> jax.Array:
+    """``[N]``: ``mean_k G_k(a^i)`` (module docstring) for ``first_actions [N, A]`` from ``obs [S]``.
+
+    ``member_step(states [K, N, S], actions [K, N, A]) -> (next [K, N, S], reward [K, N],
+    continuation [K, N])`` steps member ``k`` on row ``k``; ``policy`` and ``terminal_value``
+    (``[K, N, S] -> [K, N]``) act on any leading shape."""
+    chex.assert_rank([first_actions, obs], [2, 1])
+    n = first_actions.shape[0]
+    states = jnp.broadcast_to(obs, (members, n) + obs.shape)
+    states, reward, continuation = member_step(states, jnp.broadcast_to(first_actions, (members,) + first_actions.shape))
+    weight = discount * continuation
+
+    def step(carry, _):
+        states, weight, total = carry
+        next_states, reward, continuation = member_step(states, policy(states))
+        return (next_states, weight * discount * continuation, total + weight * reward), None
+
+    (last, weight, total), _ = jax.lax.scan(step, (states, weight, reward), None, length=horizon - 1)
+    return jnp.mean(total + weight * terminal_value(last), axis=0)
+
+
+def rollout_action(obs: jax.Array, key: jax.Array, low: jax.Array, high: jax.Array, *, horizon: int,
+                   candidates: int, discount: float, members: int, policy: Callable, member_step: Callable,
+                   terminal_value: Callable) -> jax.Array:
+    """``[A]``: the best of ``candidates`` first actions at ``obs [S]`` by :func:`rollout_values`:
+    the policy's action and ``candidates - 1`` draws from ``key``, uniform in the box ``[low, high]``."""
+    chex.assert_rank(obs, 1)
+    own = policy(obs[None])
+    others = jax.random.uniform(key, (candidates - 1,) + low.shape, low.dtype, low, high)
+    first_actions = jnp.concatenate([own, others])
+    values = rollout_values(first_actions, obs, horizon, discount, members, policy=policy,
+                            member_step=member_step, terminal_value=terminal_value)
+    return first_actions[jnp.argmax(values)]
