@@ -10,8 +10,8 @@ policy for ``H - 1`` steps through that member, bootstrapped by the critics:
     G_k(a^i) = r_0 + sum_{1<=j<H} gamma^j C_j r_j + gamma^H C_H v(s_H),   a_0 = a^i, a_j = pi(s_j),
 
 with ``(s_{j+1}, r_j, c_j)`` member ``k``'s mean prediction and ``C_j = prod_{l<j} c_l``. The action
-taken is the candidate of the highest ``mean_k G_k``. With an exact model the result is never worse
-than the policy (the policy's action is a candidate, and the return that follows is the policy's).
+taken is the candidate of the highest ``mean_k G_k``; the policy's action is a candidate, so by
+the model's and the critics' own estimate the choice is never worse than the policy's.
 """
 
 from __future__ import annotations

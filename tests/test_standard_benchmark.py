@@ -22,6 +22,7 @@ from _siblings import load as _load  # noqa: E402  (by path: benchmarks/thesis h
 report, standard_run, spread = _load("report"), _load("run"), _load("spread")
 pendulum_optimal, ablations, pendulum_gap = _load("pendulum_optimal"), _load("ablations"), _load("pendulum_gap")
 peer, peer_sbx, peer_rejax = _load("_peer"), _load("peer_sbx"), _load("peer_rejax")
+plan_compare = _load("plan_compare")
 
 
 @pytest.mark.parametrize("name", ["pendulum-v1", "mountaincar-v0", "reacher-v5", "halfcheetah-v5"])
@@ -242,6 +243,31 @@ def test_evaluation_par_replays_the_protocols_own_episode_sets():
     assert table.shape == (2, 2)
     np.testing.assert_allclose(np.diag(table), result.evaluations["returns"][:, -1], rtol=1e-9)
     assert table[0, 0] != table[0, 1]  # the sets differ
+
+
+def test_plan_compare_replays_the_final_evaluation_and_plans_on_the_same_episodes(tmp_path, capsys):
+    """Horizon 0 is the run's own final evaluation, number for number; a planning horizon plays
+    the same episodes by rollouts (other returns); a directory without a checkpoint is refused."""
+    from dmlac_jax import train
+
+    config = Config.preset("pendulum-v1", num_seeds=2, seed=11, total_steps=60, eval_every=60, eval_episodes=2,
+                           learning_starts=30, batch_size=16, updates_per_step=1, policy_hidden=(16,),
+                           sa_hidden=(16,), embed_dim=16, model_hidden=(16,), ensemble_size=2, progress=False)
+    group = tmp_path / "mbac" / "seeds-11-12"
+    result = train(config, checkpoint_dir=str(group / "checkpoint"))
+    out = tmp_path / "plan.json"
+    assert plan_compare.main([str(group), "--horizons", "0,3", "--candidates", "4", "--steps", "60",
+                              "--episodes", "2", "--json", str(out)]) == 0
+    with open(out) as f:
+        got = json.load(f)
+    np.testing.assert_allclose(np.asarray(got["horizons"]["0"]["per_seed"])[0], result.evaluations["returns"][:, -1],
+                               atol=0.01)  # stored to two decimals
+    planned = np.asarray(got["horizons"]["3"]["per_seed"])
+    assert planned.shape == (1, 2) and np.all(np.isfinite(planned))
+    assert not np.allclose(planned[0], result.evaluations["returns"][:, -1])
+    assert got["seeds"] == [11, 12] and "horizon   3" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="no checkpoint directory"):
+        plan_compare.main([str(tmp_path)])
 
 
 def test_a_group_run_alone_meets_the_episodes_of_its_place_in_a_larger_group():
