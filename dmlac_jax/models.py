@@ -199,12 +199,7 @@ class ModelEnsemble:
         next_obs, reward = self.decode(normalizer, obs, y)
         if self.disagreement_bonus:
             reward = reward + self.disagreement_bonus * self.disagreement(means)
-        if self.termination_env is not None:
-            terminated = known_termination(self.termination_env, self.obs_scale)(next_obs)
-            continuation = 1.0 - terminated.astype(next_obs.dtype)
-        else:
-            continuation = p_continue if self.learned_termination else jnp.ones_like(p_continue)
-        return next_obs, reward, continuation
+        return next_obs, reward, self.continuation(next_obs, p_continue)
 
     def member_step(self, params: Any, normalizer: Normalizer, obs: jax.Array,
                     action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -213,14 +208,15 @@ class ModelEnsemble:
         [K, N])``, the continuation its own ``P(not terminated)`` (or the known rule, or 1)."""
         means, _, logits = self.apply_members(params, normalizer, obs, action)
         next_obs, reward = self.decode(normalizer, obs, means)
+        return next_obs, reward, self.continuation(next_obs, jax.nn.sigmoid(logits))
+
+    def continuation(self, next_obs: jax.Array, p_continue: jax.Array) -> jax.Array:
+        """``[...]``: ``1 - terminated(next_obs)`` by the known rule (``termination="known"``), the
+        predicted ``p_continue`` (``"learned"``), or 1 (``"none"``)."""
         if self.termination_env is not None:
             terminated = known_termination(self.termination_env, self.obs_scale)(next_obs)
-            continuation = 1.0 - terminated.astype(next_obs.dtype)
-        elif self.learned_termination:
-            continuation = jax.nn.sigmoid(logits)
-        else:
-            continuation = jnp.ones_like(reward)
-        return next_obs, reward, continuation
+            return 1.0 - terminated.astype(next_obs.dtype)
+        return p_continue if self.learned_termination else jnp.ones_like(p_continue)
 
     @staticmethod
     def disagreement(means: jax.Array) -> jax.Array:

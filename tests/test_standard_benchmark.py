@@ -266,6 +266,7 @@ def test_plan_compare_replays_the_final_evaluation_and_plans_on_the_same_episode
     assert planned.shape == (1, 2) and np.all(np.isfinite(planned))
     assert not np.allclose(planned[0], result.evaluations["returns"][:, -1])
     assert got["seeds"] == [11, 12] and "horizon   3" in capsys.readouterr().out
+    assert got["command"].startswith("python benchmarks/standard/plan_compare.py ") and str(out) in got["command"]
     with pytest.raises(SystemExit, match="no checkpoint directory"):
         plan_compare.main([str(tmp_path)])
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -29,6 +28,8 @@ import numpy as np
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 _ROOT = os.path.dirname(os.path.dirname(_HERE))
+sys.path.insert(0, os.path.dirname(_HERE))  # benchmarks/_common.py
+import _common  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -61,7 +62,7 @@ def main(argv=None) -> int:
     out = {"group_dir": os.path.relpath(args.group_dir, _ROOT), "trained_steps": int(result.rewards.shape[1]),
            "seeds": [result.config.seed + i for i in range(result.config.num_seeds)],
            "candidates": args.candidates, "episodes": args.episodes, "steps": steps,
-           "command": "python " + " ".join([os.path.relpath(os.path.abspath(__file__), _ROOT)] + sys.argv[1:]),
+           "command": _common.command_line("benchmarks/standard/plan_compare.py", argv),
            "horizons": {}}
     for h in horizons:
         config = dataclasses.replace(result.config, plan_horizon=h, plan_candidates=args.candidates)
@@ -80,8 +81,7 @@ def main(argv=None) -> int:
         print(f"horizon {h:3d}: IQM " + ", ".join(f"{t}: {v:.1f}" for t, v in zip(steps, iqm))
               + f"; {np.median(seconds):.1f} s per evaluation (median)", flush=True)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+        _common.write_json(args.json, out)
     return 0
 
 
