@@ -51,6 +51,34 @@ def test_rollout_values_equal_a_numpy_unroll_over_members():
     assert s1[0] > 1.0  # in member 1 candidate 0 ends at its first step
 
 
+@pytest.mark.parametrize("hold", [2, 4])
+def test_held_candidates_follow_the_policy_after_hold_steps_and_candidate_zero_throughout(hold):
+    rng = np.random.default_rng(1)
+    first = rng.uniform(-1, 1, size=(6, 1)).astype(np.float32)
+    obs = np.array([0.4, -0.2], np.float32)
+    first[0] = np.asarray(_pull_back(obs))  # the planner's candidate 0 is the policy's own action
+    got = planning.rollout_values(jnp.asarray(first), jnp.asarray(obs), 5, GAMMA, 2, policy=_pull_back,
+                                  member_step=_two_worlds, terminal_value=lambda s: 3.0 * s[..., 0], hold=hold)
+    for n in range(6):
+        per_member = []
+        for gain in GAINS:
+            s, weight, total = obs.astype(np.float64), 1.0, 0.0
+            for j in range(5):
+                a = first[n, 0] if (j < hold and n > 0) else np.clip(-0.8 * s[0], -1.0, 1.0)
+                s = 0.8 * s + gain * np.array([a, 0.0])
+                total += weight * -np.sum(s ** 2)
+                weight *= GAMMA * float(s[0] <= 1.0)
+            per_member.append(total + weight * 3.0 * s[0])
+        np.testing.assert_allclose(got[n], np.mean(per_member), rtol=1e-5)
+    once = planning.rollout_values(jnp.asarray(first), jnp.asarray(obs), 5, GAMMA, 2, policy=_pull_back,
+                                   member_step=_two_worlds, terminal_value=lambda s: 3.0 * s[..., 0])
+    np.testing.assert_allclose(once[0], got[0], rtol=1e-6)  # the policy's rollout whatever the hold
+    assert not np.allclose(once[1:], got[1:], rtol=1e-3)
+    with pytest.raises(ValueError, match="hold=6"):
+        planning.rollout_values(jnp.asarray(first), jnp.asarray(obs), 5, GAMMA, 2, policy=_pull_back,
+                                member_step=_two_worlds, terminal_value=lambda s: s[..., 0], hold=6)
+
+
 def _search(policy, **kw):
     settings = dict(horizon=1, candidates=256, discount=GAMMA, members=2, policy=policy, member_step=_two_worlds,
                     terminal_value=lambda s: jnp.zeros(s.shape[:-1]))
@@ -132,6 +160,20 @@ def test_mbac_acts_by_planning_only_when_asked():
     np.testing.assert_array_equal(jax.jit(planner.act)(state, obs), planned)
 
 
+def test_plan_hold_reaches_the_planner(monkeypatch):
+    seen = []
+    search = planning.rollout_action
+
+    def spy(*args, **kw):
+        seen.append(kw["hold"])
+        return search(*args, **kw)
+
+    monkeypatch.setattr(planning, "rollout_action", spy)
+    held = make_agent(Config(**TINY, plan_horizon=3, plan_candidates=4, plan_hold=3), 3, [-2.0], [2.0])
+    state, _ = _fill(held)
+    assert held.act(state, jnp.zeros((2, 3))).shape == (2, 1) and seen == [3]
+
+
 def test_a_planning_run_evaluates_with_the_planner():
     from dmlac_jax.evaluation import evaluate
 
@@ -154,13 +196,19 @@ def test_a_planning_run_evaluates_with_the_planner():
 @pytest.mark.parametrize("field,value,why", [
     ("plan_horizon", -1, "must be an integer >= 0"), ("plan_horizon", 2.5, "must be an integer >= 0"),
     ("plan_candidates", 1, "must be an integer >= 2"),
+    ("plan_hold", 0, r"must be an integer in \[1, plan_horizon=5\]"),
+    ("plan_hold", 6, r"must be an integer in \[1, plan_horizon=5\]"),
 ])
 def test_planning_settings_name_the_field(field, value, why):
     with pytest.raises(ValueError, match=f"Config.{field}=.*{why}"):
-        Config(algo="mbac", **{field: value})
+        Config(algo="mbac", **{"plan_horizon": 5, field: value})
+    with pytest.raises(ValueError, match=r"Config.plan_hold=2: must be 1 without acting by rollouts"):
+        Config(algo="mbac", plan_hold=2)
 
 
 def test_planning_is_mbacs_alone_and_off_by_default():
     with pytest.raises(ValueError, match="Config.plan_horizon=5: applies to algo='mbac' only"):
         Config(algo="sac", plan_horizon=5)
+    with pytest.raises(ValueError, match="Config.plan_hold=2: "):
+        Config(algo="sac", plan_hold=2)
     assert Config().plan_horizon == 0

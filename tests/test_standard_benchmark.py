@@ -256,8 +256,8 @@ def test_plan_compare_replays_the_final_evaluation_and_plans_on_the_same_episode
     group = tmp_path / "mbac" / "seeds-11-12"
     result = train(config, checkpoint_dir=str(group / "checkpoint"))
     out = tmp_path / "plan.json"
-    assert plan_compare.main([str(group), "--horizons", "0,3", "--candidates", "4", "--steps", "60",
-                              "--episodes", "2", "--json", str(out)]) == 0
+    assert plan_compare.main([str(group), "--horizons", "0,3", "--holds", "1,2,5", "--candidates", "4",
+                              "--steps", "60", "--episodes", "2", "--json", str(out)]) == 0
     with open(out) as f:
         got = json.load(f)
     np.testing.assert_allclose(np.asarray(got["horizons"]["0"]["per_seed"])[0], result.evaluations["returns"][:, -1],
@@ -265,7 +265,10 @@ def test_plan_compare_replays_the_final_evaluation_and_plans_on_the_same_episode
     planned = np.asarray(got["horizons"]["3"]["per_seed"])
     assert planned.shape == (1, 2) and np.all(np.isfinite(planned))
     assert not np.allclose(planned[0], result.evaluations["returns"][:, -1])
-    assert got["seeds"] == [11, 12] and "horizon   3" in capsys.readouterr().out
+    assert sorted(got["horizons"]) == ["0", "3", "3-hold2"]  # horizon 0 plans nothing; no hold beyond 3
+    held = np.asarray(got["horizons"]["3-hold2"]["per_seed"])
+    assert held.shape == (1, 2) and not np.allclose(held, planned)
+    assert got["seeds"] == [11, 12] and "horizon   3, hold  2" in capsys.readouterr().out
     assert got["command"].startswith("python benchmarks/standard/plan_compare.py ") and str(out) in got["command"]
     with pytest.raises(SystemExit, match="no checkpoint directory"):
         plan_compare.main([str(tmp_path)])

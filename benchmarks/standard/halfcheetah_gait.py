@@ -10,8 +10,9 @@ Usage::
 
 For every finished group with a checkpoint under ``<task-dir>/<algo>/``, each seed's
 deterministic policy plays the first ``--episodes`` episodes of its final evaluation (Gymnasium's
-``HalfCheetah-v5`` seeded 10,000 + total steps + its place; with ``--episodes`` as the
-evaluation's, the mean return is the stored final evaluation's). Per seed it prints the mean return, the mean pitch of the torso (``qpos[2]``, radians,
+``HalfCheetah-v5`` seeded 10,000 + total steps + its place, one after another; with
+``--episodes`` as the evaluation's, the mean return is the stored final evaluation's up to the float
+rounding that MuJoCo's dynamics grow over an episode, the evaluation batching its episodes). Per seed it prints the mean return, the mean pitch of the torso (``qpos[2]``, radians,
 positive nose down), the share of steps tilted by more than ``--tilt`` radians either way, and
 the mean forward speed (``x_velocity``). Checkpoints stay out of git, so this reads the groups
 trained on this machine.

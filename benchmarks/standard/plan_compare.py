@@ -5,15 +5,17 @@ their own models at several horizons.
 
 Usage::
 
-    python benchmarks/standard/plan_compare.py GROUP_DIR [--horizons 0,10,30,50] [--candidates 16]
-                                               [--steps 2000,7000,10000] [--episodes 10] [--json OUT]
+    python benchmarks/standard/plan_compare.py GROUP_DIR [--horizons 0,10,30,50] [--holds 1,5]
+                                               [--candidates 16] [--steps 2000,7000,10000] [--episodes 10]
+                                               [--lanes N] [--json OUT]
 
 ``GROUP_DIR`` is a ``<task>/mbac/seeds-*`` directory with its checkpoint. Seed ``i`` of the group
 plays, at each of ``--steps``, the protocol's evaluation episodes of that step (its place ``p``
 meets env seed 10,000 + t + p, as ``run.py``'s evaluation at step ``t``), once per horizon (0: the
-policy acts). Prints, per horizon, the IQM over the seeds (rliable) and the mean at every step,
-and the seconds the evaluations took (one ``evaluate_policy`` call per step, seeds in lockstep, after
-a compile); ``--json`` writes them.
+policy acts) and hold (``plan_hold``, each up to its horizon; results keyed ``"H"`` for hold 1,
+``"H-holdM"`` for the others). Prints, for each, the IQM over the seeds (rliable) and the mean at
+every step, and the seconds the evaluations took (one ``evaluate_policy`` call per step, its compile
+included); ``--json`` writes them.
 """
 
 from __future__ import annotations
@@ -37,8 +39,11 @@ def main(argv=None) -> int:
     ap.add_argument("group_dir")
     ap.add_argument("--horizons", default="0,10,30,50")
     ap.add_argument("--candidates", type=int, default=16)
+    ap.add_argument("--holds", default="1", help="plan_hold values (steps each candidate action is held)")
     ap.add_argument("--steps", default="10000")
     ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--lanes", type=int, default=None,
+                    help="episodes per seed played at once (default: the evaluation's, all 10; 1: one after another)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     sys.path.insert(0, _ROOT)
@@ -56,30 +61,34 @@ def main(argv=None) -> int:
     if result.config.algo != "mbac":
         raise SystemExit(f"{args.group_dir}: algo {result.config.algo!r}; acting by rollouts is mbac's")
     horizons = [int(h) for h in args.horizons.split(",")]
+    holds = sorted({int(m) for m in args.holds.split(",")})
+    if holds[0] < 1:
+        raise SystemExit(f"--holds {args.holds}: every hold must be >= 1")
     steps = [int(t) for t in args.steps.split(",")]
     offsets = [result.config.eval_seed_offset + i for i in range(result.config.num_seeds)]
     env_id = eval_env_id(result.config)
     out = {"group_dir": os.path.relpath(args.group_dir, _ROOT), "trained_steps": int(result.rewards.shape[1]),
            "seeds": [result.config.seed + i for i in range(result.config.num_seeds)],
-           "candidates": args.candidates, "episodes": args.episodes, "steps": steps,
+           "candidates": args.candidates, "episodes": args.episodes, "lanes": args.lanes, "steps": steps,
            "command": _common.command_line("benchmarks/standard/plan_compare.py", argv),
            "horizons": {}}
     for h in horizons:
-        config = dataclasses.replace(result.config, plan_horizon=h, plan_candidates=args.candidates)
-        evaluate_policy(config, result.agent, result.obs_dim, result.action_low, env_id, 1,
-                        seed=EVAL_SEED_BASE + steps[0], seed_offsets=offsets)  # compiles
-        rows, seconds = [], []
-        for t in steps:
-            start = time.perf_counter()
-            rows.append(evaluate_policy(config, result.agent, result.obs_dim, result.action_low, env_id,
-                                        args.episodes, seed=EVAL_SEED_BASE + t, seed_offsets=offsets))
-            seconds.append(time.perf_counter() - start)
-        returns = np.array(rows)  # [steps, seeds]
-        iqm = [float(metrics.aggregate_iqm(r)) for r in returns]
-        out["horizons"][str(h)] = {"iqm": np.round(iqm, 2).tolist(), "mean": returns.mean(axis=1).round(2).tolist(),
-                                   "per_seed": returns.round(2).tolist(), "seconds": np.round(seconds, 1).tolist()}
-        print(f"horizon {h:3d}: IQM " + ", ".join(f"{t}: {v:.1f}" for t, v in zip(steps, iqm))
-              + f"; {np.median(seconds):.1f} s per evaluation (median)", flush=True)
+        for m in ([1] if h == 0 else [m for m in holds if m <= h]):
+            config = dataclasses.replace(result.config, plan_horizon=h, plan_candidates=args.candidates, plan_hold=m)
+            rows, seconds = [], []
+            for t in steps:
+                start = time.perf_counter()
+                rows.append(evaluate_policy(config, result.agent, result.obs_dim, result.action_low, env_id,
+                                            args.episodes, seed=EVAL_SEED_BASE + t, seed_offsets=offsets,
+                                            lanes=args.lanes))
+                seconds.append(time.perf_counter() - start)
+            returns = np.array(rows)  # [steps, seeds]
+            iqm = [float(metrics.aggregate_iqm(r)) for r in returns]
+            out["horizons"][str(h) if m == 1 else f"{h}-hold{m}"] = {
+                "iqm": np.round(iqm, 2).tolist(), "mean": returns.mean(axis=1).round(2).tolist(),
+                "per_seed": returns.round(2).tolist(), "seconds": np.round(seconds, 1).tolist()}
+            print(f"horizon {h:3d}, hold {m:2d}: IQM " + ", ".join(f"{t}: {v:.1f}" for t, v in zip(steps, iqm))
+                  + f"; {np.median(seconds):.1f} s per evaluation (median)", flush=True)
     if args.json:
         _common.write_json(args.json, out)
     return 0

@@ -149,9 +149,10 @@ class MBAC(AgentBase):
         return distributions.mode(mean, *self.action_bounds)
 
     def planned_action(self, state: MBACState, obs: jax.Array) -> jax.Array:
-        """``[..., A]``: the best of ``plan_candidates`` first actions, each scored by ``plan_horizon``-step
-        rollouts of the policy through every model member's mean prediction, bootstrapped by the
-        mean of the critics (:func:`~dmlac_jax.planning.rollout_action`). The candidates besides
+        """``[..., A]``: the best of ``plan_candidates`` first actions, each held ``plan_hold`` steps and
+        then followed by the policy for the rest of ``plan_horizon`` steps through every model
+        member's mean prediction, bootstrapped by the mean of the critics
+        (:func:`~dmlac_jax.planning.rollout_action`). The candidates besides
         the policy's action are drawn from a fixed key: the action is a deterministic function of
         ``obs``. Each of ``obs [..., S]`` is planned for on its own."""
         c = self.config
@@ -167,7 +168,7 @@ class MBAC(AgentBase):
         low, high = self.action_bounds
         search = partial(planning.rollout_action, key=jax.random.key(c.seed), low=low, high=high,
                          horizon=c.plan_horizon, candidates=c.plan_candidates, discount=c.discount,
-                         members=c.ensemble_size, policy=policy, terminal_value=terminal_value,
+                         members=c.ensemble_size, hold=c.plan_hold, policy=policy, terminal_value=terminal_value,
                          member_step=partial(self.model.member_step, params, normalizer))
         flat = obs.reshape((-1, obs.shape[-1]))
         return jax.vmap(search)(flat).reshape(obs.shape[:-1] + (len(low),))
