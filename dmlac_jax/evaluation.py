@@ -80,23 +80,20 @@ def episode_returns(config: Config, agent_states: Any, obs_dim: int, action_low:
         return GymnasiumEnv(env_id, seed=seed + i, time_limit="standard", obs_scale=config.obs_scale,
                             reacher_target=target, render=video_dir is not None)
 
-    envs: list[list[GymnasiumEnv]] = []
+    envs: list[list[GymnasiumEnv]] = [[] for _ in offsets]  # [seeds][lanes]
     videos: list[VideoWriter] = []
     try:
-        first = make_env(offsets[0])
-        envs.append([first])
-        spec = first.spec
+        envs[0].append(make_env(offsets[0]))
+        spec = envs[0][0].spec
         if spec.obs_dim != obs_dim:
             raise ValueError(f"{env_id!r} has observations of size {spec.obs_dim}, but the policy was "
                              f"trained on size {obs_dim} (env {config.env!r})")
         if spec.action_dim != np.asarray(action_low).shape[0]:
             raise ValueError(f"{env_id!r} has actions of size {spec.action_dim}, the policy "
                              f"{np.asarray(action_low).shape[0]}")
-        for k, i in enumerate(offsets):
-            if k > 0:
-                envs.append([])
-            while len(envs[k]) < lanes:
-                envs[k].append(make_env(i))
+        for row, i in zip(envs, offsets):
+            while len(row) < lanes:
+                row.append(make_env(i))
         agent = make_agent(config, obs_dim, spec.action_low, spec.action_high)
         act = jax.jit(jax.vmap(lambda s, o: jnp.clip(agent.act(s, o), spec.action_low, spec.action_high)))
 

@@ -202,8 +202,6 @@ def test_a_planning_run_evaluates_with_the_planner():
 def test_planning_settings_name_the_field(field, value, why):
     with pytest.raises(ValueError, match=f"Config.{field}=.*{why}"):
         Config(algo="mbac", **{"plan_horizon": 5, field: value})
-    with pytest.raises(ValueError, match=r"Config.plan_hold=2: must be 1 without acting by rollouts"):
-        Config(algo="mbac", plan_hold=2)
 
 
 def test_planning_is_mbacs_alone_and_off_by_default():
@@ -211,4 +209,6 @@ def test_planning_is_mbacs_alone_and_off_by_default():
         Config(algo="sac", plan_horizon=5)
     with pytest.raises(ValueError, match="Config.plan_hold=2: "):
         Config(algo="sac", plan_hold=2)
+    with pytest.raises(ValueError, match=r"Config.plan_hold=2: must be 1 without acting by rollouts"):
+        Config(algo="mbac", plan_hold=2)
     assert Config().plan_horizon == 0
