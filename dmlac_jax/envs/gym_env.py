@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 from dmlac_jax.envs.base import EnvSpec, TimeStep, make_spec
-from dmlac_jax.envs.quiet import no_mujoco_log_file
+from dmlac_jax.envs.quiet import mujoco_compiler_warnings_once, no_mujoco_log_file
 from dmlac_jax.envs.wrappers import HostEpisodicRule
 
 TIME_LIMIT_CHOICES = ("none", "standard")
@@ -55,12 +55,16 @@ class GymnasiumEnv:
         self._seed: int | None = int(seed)
         try:
             registered = gymnasium.spec(env_id)
+            if "mujoco" in str(registered.entry_point):  # before the build, whose compiler may warn
+                no_mujoco_log_file()
             # max_episode_steps=-1 tells gymnasium.make to skip the TimeLimit wrapper.
             kwargs: dict[str, Any] = {"max_episode_steps": -1} if time_limit == "none" else {}
             if render:
                 kwargs["render_mode"] = "rgb_array"
-            env = gymnasium.make(env_id, **kwargs)
+            with mujoco_compiler_warnings_once(env_id):  # an evaluation builds 10 envs per seed
+                env = gymnasium.make(env_id, **kwargs)
             if "mujoco" in sys.modules:  # MuJoCo warnings to the console only, no MUJOCO_LOG.TXT in the cwd
+                # (an env of another package may load MuJoCo too)
                 no_mujoco_log_file()
         except gymnasium.error.UnregisteredEnv as e:
             raise ValueError(f"unknown Gymnasium env id {env_id!r}: {e}") from e

@@ -9,6 +9,10 @@
   that Brax's contact code triggers in MJX each time a step is traced.
 - `no_mujoco_log_file()` stops MuJoCo appending its warnings to `MUJOCO_LOG.TXT` in the
   current directory; the warnings still print to the console.
+- `mujoco_compiler_warnings_once(key)` lets MuJoCo's console warnings through while the first
+  env of `key` is built in the process and holds them back while later ones are (the same model
+  compiles with the same warnings, e.g. Gymnasium's HalfCheetah `settotalmass` deprecation, which
+  an evaluation of 10 parallel episodes per seed would otherwise print 10 times per seed).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ _JAXOPT_DEPRECATION = r"JAXopt is no longer maintained"
 _BRAX_UNMAINTAINED = r"Brax System, piplines and environments are not actively being maintained"
 _MJX_NCON_DEPRECATION = r"Accessing `ncon` directly from `Data` is deprecated"
 _MUJOCO_DEFAULT_LOG = "MUJOCO_LOG.TXT"
+_BUILT_ONCE: set[str] = set()  # keys of mujoco_compiler_warnings_once whose first build printed its warnings
 
 
 @contextlib.contextmanager
@@ -90,3 +95,26 @@ def no_mujoco_log_file() -> None:
     get_handler = getattr(mujoco, "get_mju_user_warning", None)
     if get_handler is not None and get_handler() is None:
         mujoco.set_mju_user_warning(_warn)
+
+
+@contextlib.contextmanager
+def mujoco_compiler_warnings_once(key: str) -> Iterator[None]:
+    """MuJoCo's console warnings as usual for the process' first block of ``key`` (an env id),
+    switched off (``MjLogConfig.logto_console``) for its later ones: building the same env again
+    compiles the same model, whose warnings have been shown. Warnings raised after the block (while
+    stepping) print as usual. A no-op without MuJoCo loaded or before MuJoCo 3.17 (no log config)."""
+    config_cls = getattr(sys.modules.get("mujoco"), "MjLogConfig", None)
+    if key not in _BUILT_ONCE or config_cls is None:
+        yield
+        _BUILT_ONCE.add(key)
+        return
+    config = config_cls.get()
+    console = config.logto_console
+    config.logto_console = False
+    config_cls.set(config)
+    try:
+        yield
+    finally:
+        config = config_cls.get()
+        config.logto_console = console
+        config_cls.set(config)
