@@ -272,6 +272,43 @@ def test_plan_compare_replays_the_final_evaluation_and_plans_on_the_same_episode
     assert got["command"].startswith("python benchmarks/standard/plan_compare.py ") and str(out) in got["command"]
     with pytest.raises(SystemExit, match="no checkpoint directory"):
         plan_compare.main([str(tmp_path)])
+    exact = tmp_path / "exact.json"
+    assert plan_compare.main([str(group), "--horizons", "0,3", "--candidates", "4", "--steps", "60",
+                              "--episodes", "2", "--exact-model", "--json", str(exact)]) == 0
+    with open(exact) as f:
+        got = json.load(f)
+    assert sorted(got["horizons"]) == ["0", "exact-3"] and got["exact_model"] is True
+    np.testing.assert_allclose(got["horizons"]["0"]["per_seed"], [result.evaluations["returns"][:, -1]], atol=0.01)
+    assert np.all(np.isfinite(got["horizons"]["exact-3"]["per_seed"]))
+    assert not np.allclose(got["horizons"]["exact-3"]["per_seed"], planned)  # another world than the members'
+
+
+def test_plan_compare_exact_model_is_pendulum_v1s_own_step():
+    """Inside ``exact_pendulum_members`` every member steps as Gymnasium's Pendulum-v1 does from
+    the state behind the observation; outside it the learned members' step is back."""
+    import gymnasium
+    import jax.numpy as jnp
+
+    from dmlac_jax.models import ModelEnsemble
+
+    learned_step = ModelEnsemble.member_step
+    rng = np.random.default_rng(0)
+    th, thdot = rng.uniform(-np.pi, np.pi, (2, 3)), rng.uniform(-8, 8, (2, 3))
+    torque = rng.uniform(-2.5, 2.5, (2, 3, 1)).astype(np.float32)  # some beyond the bound: clipped
+    obs = np.stack([np.cos(th), np.sin(th), thdot], -1).astype(np.float32)
+    with plan_compare.exact_pendulum_members():
+        next_obs, reward, continuation = ModelEnsemble.member_step(None, None, None, jnp.asarray(obs),
+                                                                    jnp.asarray(torque))
+    assert ModelEnsemble.member_step is learned_step
+    env = gymnasium.make("Pendulum-v1").unwrapped
+    env.reset(seed=0)
+    for k in range(2):
+        for n in range(3):
+            env.state = np.array([th[k, n], thdot[k, n]])
+            want_obs, want_reward, *_ = env.step(torque[k, n])
+            np.testing.assert_allclose(next_obs[k, n], want_obs, atol=1e-5)
+            np.testing.assert_allclose(reward[k, n], want_reward, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(continuation, np.ones((2, 3)))
 
 
 def test_a_group_run_alone_meets_the_episodes_of_its_place_in_a_larger_group():

@@ -7,7 +7,7 @@ Usage::
 
     python benchmarks/standard/plan_compare.py GROUP_DIR [--horizons 0,10,30,50] [--holds 1,5]
                                                [--candidates 16] [--steps 2000,7000,10000] [--episodes 10]
-                                               [--lanes N] [--json OUT]
+                                               [--lanes N] [--exact-model] [--json OUT]
 
 ``GROUP_DIR`` is a ``<task>/mbac/seeds-*`` directory with its checkpoint. Seed ``i`` of the group
 plays, at each of ``--steps``, the protocol's evaluation episodes of that step (its place ``p``
@@ -16,11 +16,17 @@ policy acts) and hold (``plan_hold``, each up to its horizon; results keyed ``"H
 ``"H-holdM"`` for the others). Prints, for each, the IQM over the seeds (rliable) and the mean at
 every step, and the seconds the evaluations took (one ``evaluate_policy`` call per step, its compile
 included); ``--json`` writes them.
+
+``--exact-model`` (a ``pendulum-v1`` group only) steps the rollouts through Pendulum-v1's own
+dynamics and reward (the pure-JAX port; every member the same world) in place of the learned
+members, with the same policy, critics and candidates: what a perfect model would buy the planner.
+Its results are keyed ``"exact-H"`` and ``"exact-H-holdM"``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
 import sys
@@ -34,6 +40,31 @@ sys.path.insert(0, os.path.dirname(_HERE))  # benchmarks/_common.py
 import _common  # noqa: E402
 
 
+def exact_pendulum_members() -> contextlib.AbstractContextManager:
+    """A context in which every model member's mean prediction is Pendulum-v1's own step
+    (``ModelEnsemble.member_step`` patched): next observation and reward from the pure-JAX port,
+    the state recovered from the observation ``[cos th, sin th, thdot]``; continuation 1."""
+    from unittest import mock
+
+    import jax
+    import jax.numpy as jnp
+
+    from dmlac_jax.envs.pendulum import Pendulum, PendulumState
+    from dmlac_jax.models import ModelEnsemble
+
+    env = Pendulum()
+
+    def one(obs, action):
+        _, ts = env.step(PendulumState(jnp.arctan2(obs[1], obs[0]), obs[2]), action, None)
+        return ts.obs, ts.reward
+
+    def member_step(self, params, normalizer, obs, action):  # [K, N, S], [K, N, A]
+        next_obs, reward = jax.vmap(jax.vmap(one))(obs, action)
+        return next_obs, reward, jnp.ones_like(reward)
+
+    return mock.patch.object(ModelEnsemble, "member_step", member_step)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("group_dir")
@@ -44,6 +75,8 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--lanes", type=int, default=None,
                     help="episodes per seed played at once (default: the evaluation's, all 10; 1: one after another)")
+    ap.add_argument("--exact-model", action="store_true",
+                    help="pendulum-v1 only: rollouts through the env's own dynamics in place of the learned members")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     sys.path.insert(0, _ROOT)
@@ -60,6 +93,9 @@ def main(argv=None) -> int:
     result = load_result(checkpoint_dir)
     if result.config.algo != "mbac":
         raise SystemExit(f"{args.group_dir}: algo {result.config.algo!r}; acting by rollouts is mbac's")
+    if args.exact_model and (result.config.env != "pendulum" or result.config.obs_scale is not None):
+        raise SystemExit(f"--exact-model: needs a pendulum-v1 group with unscaled observations (got env "
+                         f"{result.config.env!r}, obs_scale {result.config.obs_scale})")
     horizons = [int(h) for h in args.horizons.split(",")]
     holds = sorted({int(m) for m in args.holds.split(",")})
     if holds[0] < 1:
@@ -70,24 +106,29 @@ def main(argv=None) -> int:
     out = {"group_dir": os.path.relpath(args.group_dir, _ROOT), "trained_steps": int(result.rewards.shape[1]),
            "seeds": [result.config.seed + i for i in range(result.config.num_seeds)],
            "candidates": args.candidates, "episodes": args.episodes, "lanes": args.lanes, "steps": steps,
+           "exact_model": args.exact_model,
            "command": _common.command_line("benchmarks/standard/plan_compare.py", argv),
            "horizons": {}}
+    world = exact_pendulum_members() if args.exact_model else contextlib.nullcontext()
+    prefix = "exact-" if args.exact_model else ""
     for h in horizons:
         for m in ([1] if h == 0 else [m for m in holds if m <= h]):
             config = dataclasses.replace(result.config, plan_horizon=h, plan_candidates=args.candidates, plan_hold=m)
             rows, seconds = [], []
             for t in steps:
                 start = time.perf_counter()
-                rows.append(evaluate_policy(config, result.agent, result.obs_dim, result.action_low, env_id,
-                                            args.episodes, seed=EVAL_SEED_BASE + t, seed_offsets=offsets,
-                                            lanes=args.lanes))
+                with world:  # the policy alone (h = 0) makes no model step
+                    rows.append(evaluate_policy(config, result.agent, result.obs_dim, result.action_low, env_id,
+                                                args.episodes, seed=EVAL_SEED_BASE + t, seed_offsets=offsets,
+                                                lanes=args.lanes))
                 seconds.append(time.perf_counter() - start)
             returns = np.array(rows)  # [steps, seeds]
             iqm = [float(metrics.aggregate_iqm(r)) for r in returns]
-            out["horizons"][str(h) if m == 1 else f"{h}-hold{m}"] = {
+            name = "0" if h == 0 else prefix + (str(h) if m == 1 else f"{h}-hold{m}")
+            out["horizons"][name] = {
                 "iqm": np.round(iqm, 2).tolist(), "mean": returns.mean(axis=1).round(2).tolist(),
                 "per_seed": returns.round(2).tolist(), "seconds": np.round(seconds, 1).tolist()}
-            print(f"horizon {h:3d}, hold {m:2d}: IQM " + ", ".join(f"{t}: {v:.1f}" for t, v in zip(steps, iqm))
+            print(f"{prefix if h else ''}horizon {h:3d}, hold {m:2d}: IQM " + ", ".join(f"{t}: {v:.1f}" for t, v in zip(steps, iqm))
                   + f"; {np.median(seconds):.1f} s per evaluation (median)", flush=True)
     if args.json:
         _common.write_json(args.json, out)
