@@ -118,6 +118,8 @@ def test_report_statistics_match_an_independent_computation(tmp_path):
     # Wall time of the groups that ran the compared seeds (60 s each): mbac's two, sac's first only.
     assert "| mbac | 2.0 min | 10, 10 | 3, 1 | 2-7 |" in text and "| sac | 1.0 min | 10 | 1 | 2-7 |" in text
     assert (tmp_path / "pendulum-v1.png").exists() and (tmp_path / "pendulum-v1-profile.png").exists()
+    # The report's own command, with its arguments, closes the section's commands.
+    assert f"python benchmarks/standard/report.py --out-root {tmp_path} --doc {doc} --reps 100\n```" in text
 
 
 def test_the_report_checks_each_tasks_target_on_the_stored_curves():

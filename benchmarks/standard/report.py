@@ -31,6 +31,8 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 _ROOT = os.path.dirname(os.path.dirname(_HERE))
 DEFAULT_OUT = os.path.join(_ROOT, "docs", "standard")
 NEW_AGENT = "mbac"
+sys.path.insert(0, os.path.dirname(_HERE))  # benchmarks/_common.py
+import _common  # noqa: E402
 
 
 def load_task(task_dir: str) -> dict[str, dict]:
@@ -266,7 +268,8 @@ def plot_task(task: str, runs: dict[str, dict], stats: dict, out_root: str) -> l
 
 
 def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, out_root: str,
-                 under_way: dict[str, dict] | None = None) -> str:
+                 under_way: dict[str, dict] | None = None,
+                 command: str = "python benchmarks/standard/report.py") -> str:
     steps = runs[next(iter(runs))]["step"]
     lines = [f"## {task}", ""]
     rel = os.path.relpath(out_root, doc_dir)
@@ -295,7 +298,7 @@ def task_section(task: str, runs: dict[str, dict], stats: dict, doc_dir: str, ou
     lines += under_way_lines(under_way or {}, runs)
     everything = [*runs.values(), *(under_way or {}).values()]
     commands = dict.fromkeys(c for a in everything for c in a["commands"])  # once each, in order
-    lines += ["", "Produced by:", "", "```", *commands, "python benchmarks/standard/report.py", "```", ""]
+    lines += ["", "Produced by:", "", "```", *commands, command, "```", ""]
     return "\n".join(lines)
 
 
@@ -320,7 +323,8 @@ def main(argv: list[str] | None = None) -> int:
                        "under_way": {a: {"seeds": r["seeds"], "returns": r["returns"].tolist()}
                                      for a, r in under_way.items()}}, f, indent=1)
         plot_task(task, runs, stats, args.out_root)
-        sections.append(task_section(task, runs, stats, os.path.dirname(args.doc), args.out_root, under_way))
+        sections.append(task_section(task, runs, stats, os.path.dirname(args.doc), args.out_root, under_way,
+                                     _common.command_line("benchmarks/standard/report.py", argv)))
         print(f"{task}: " + ", ".join(f"{a} IQM@final {stats['iqm'][a][-1]:.1f}" for a in runs), flush=True)
     with open(args.doc) as f:
         doc = f.read()
