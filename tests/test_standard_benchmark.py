@@ -283,6 +283,17 @@ def test_plan_compare_replays_the_final_evaluation_and_plans_on_the_same_episode
     np.testing.assert_allclose(got["horizons"]["0"]["per_seed"], [result.evaluations["returns"][:, -1]], atol=0.01)
     assert np.all(np.isfinite(got["horizons"]["exact-3"]["per_seed"]))
     assert not np.allclose(got["horizons"]["exact-3"]["per_seed"], planned)  # another world than the members'
+    for m in (1, 2):  # the first member alone: another planner; both members: the planner as it is
+        path = tmp_path / f"members{m}.json"
+        assert plan_compare.main([str(group), "--horizons", "3", "--candidates", "4", "--steps", "60",
+                                  "--episodes", "2", "--members", str(m), "--json", str(path)]) == 0
+        with open(path) as f:
+            got = json.load(f)["horizons"]
+        assert sorted(got) == [f"members{m}-3"]
+        same = np.allclose(got[f"members{m}-3"]["per_seed"], planned, atol=0.01)
+        assert same == (m == 2)
+    with pytest.raises(SystemExit, match="must be in"):
+        plan_compare.main([str(group), "--members", "3"])
 
 
 def test_plan_compare_exact_model_is_pendulum_v1s_own_step():

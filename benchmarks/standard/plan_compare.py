@@ -7,7 +7,7 @@ Usage::
 
     python benchmarks/standard/plan_compare.py GROUP_DIR [--horizons 0,10,30,50] [--holds 1,5]
                                                [--candidates 16] [--steps 2000,7000,10000] [--episodes 10]
-                                               [--lanes N] [--exact-model] [--json OUT]
+                                               [--lanes N] [--exact-model | --members M] [--json OUT]
 
 ``GROUP_DIR`` is a ``<task>/mbac/seeds-*`` directory with its checkpoint. Seed ``i`` of the group
 plays, at each of ``--steps``, the protocol's evaluation episodes of that step (its place ``p``
@@ -20,7 +20,9 @@ included); ``--json`` writes them.
 ``--exact-model`` (a ``pendulum-v1`` group only) steps the rollouts through Pendulum-v1's own
 dynamics and reward (the pure-JAX port; every member the same world) in place of the learned
 members, with the same policy, critics and candidates: what a perfect model would buy the planner.
-Its results are keyed ``"exact-H"`` and ``"exact-H-holdM"``.
+Its results are keyed ``"exact-H"`` and ``"exact-H-holdM"``. ``--members M`` lets only the first
+``M`` of the ensemble's members carry the rollouts (row ``k`` of the planner's ``K`` steps through
+member ``k mod M``: the same work, fewer worlds); keyed ``"membersM-H..."``.
 """
 
 from __future__ import annotations
@@ -65,6 +67,25 @@ def exact_pendulum_members() -> contextlib.AbstractContextManager:
     return mock.patch.object(ModelEnsemble, "member_step", member_step)
 
 
+def first_members(m: int) -> contextlib.AbstractContextManager:
+    """A context in which row ``k`` of ``ModelEnsemble.member_step`` steps through member ``k mod
+    m``: the planner's rollouts through the first ``m`` members only."""
+    from unittest import mock
+
+    import jax
+    import jax.numpy as jnp
+
+    from dmlac_jax.models import ModelEnsemble
+
+    learned_step = ModelEnsemble.member_step
+
+    def member_step(self, params, normalizer, obs, action):  # [K, N, S], [K, N, A]
+        rows = jnp.arange(obs.shape[0]) % m
+        return learned_step(self, jax.tree_util.tree_map(lambda x: x[rows], params), normalizer, obs, action)
+
+    return mock.patch.object(ModelEnsemble, "member_step", member_step)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("group_dir")
@@ -77,6 +98,8 @@ def main(argv=None) -> int:
                     help="episodes per seed played at once (default: the evaluation's, all 10; 1: one after another)")
     ap.add_argument("--exact-model", action="store_true",
                     help="pendulum-v1 only: rollouts through the env's own dynamics in place of the learned members")
+    ap.add_argument("--members", type=int, default=None,
+                    help="the rollouts through the first M members only (row k through member k mod M)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     sys.path.insert(0, _ROOT)
@@ -96,6 +119,9 @@ def main(argv=None) -> int:
     if args.exact_model and (result.config.env != "pendulum" or result.config.obs_scale is not None):
         raise SystemExit(f"--exact-model: needs a pendulum-v1 group with unscaled observations (got env "
                          f"{result.config.env!r}, obs_scale {result.config.obs_scale})")
+    if args.members is not None and (args.exact_model or not 1 <= args.members <= result.config.ensemble_size):
+        raise SystemExit(f"--members {args.members}: must be in [1, ensemble_size={result.config.ensemble_size}]"
+                         + (" and without --exact-model" if args.exact_model else ""))
     horizons = [int(h) for h in args.horizons.split(",")]
     holds = sorted({int(m) for m in args.holds.split(",")})
     if holds[0] < 1:
@@ -106,11 +132,15 @@ def main(argv=None) -> int:
     out = {"group_dir": os.path.relpath(args.group_dir, _ROOT), "trained_steps": int(result.rewards.shape[1]),
            "seeds": [result.config.seed + i for i in range(result.config.num_seeds)],
            "candidates": args.candidates, "episodes": args.episodes, "lanes": args.lanes, "steps": steps,
-           "exact_model": args.exact_model,
+           "exact_model": args.exact_model, "members": args.members,
            "command": _common.command_line("benchmarks/standard/plan_compare.py", argv),
            "horizons": {}}
-    world = exact_pendulum_members() if args.exact_model else contextlib.nullcontext()
-    prefix = "exact-" if args.exact_model else ""
+    if args.exact_model:
+        world, prefix = exact_pendulum_members(), "exact-"
+    elif args.members is not None:
+        world, prefix = first_members(args.members), f"members{args.members}-"
+    else:
+        world, prefix = contextlib.nullcontext(), ""
     for h in horizons:
         for m in ([1] if h == 0 else [m for m in holds if m <= h]):
             config = dataclasses.replace(result.config, plan_horizon=h, plan_candidates=args.candidates, plan_hold=m)
