@@ -21,7 +21,7 @@ included); ``--json`` writes them.
 dynamics and reward (the pure-JAX port; every member the same world) in place of the learned
 members, with the same policy, critics and candidates: what a perfect model would buy the planner.
 Its results are keyed ``"exact-H"`` and ``"exact-H-holdM"``. ``--members M`` lets only the first
-``M`` of the ensemble's members carry the rollouts (row ``k`` of the planner's ``K`` steps through
+``M`` of the ensemble's members carry the rollouts (the planner's row ``k`` of ``K`` steps through
 member ``k mod M``: the same work, fewer worlds); keyed ``"membersM-H..."``.
 """
 
