@@ -186,10 +186,12 @@ class Config:
     # following the policy for H - 1 steps through every model member's mean prediction, plus the
     # critics' value at the end, averaged over the members. 0: the policy acts. plan_hold m: each
     # candidate action is held for the rollout's first m steps before the policy takes over (the
-    # policy's own candidate follows the policy throughout).
+    # policy's own candidate follows the policy throughout). plan_bounds: two of the uniform draws
+    # are replaced by the box's corners, action_low and action_high (bang-bang actions).
     plan_horizon: int = 0
     plan_candidates: int = 32
     plan_hold: int = 1
+    plan_bounds: bool = False
     # Unroll the imagined rollouts' lax.scan (mbac): the same computation without the scan's
     # stacked activations (faster on CPU at halfcheetah-v5's sizes: docs/PERFORMANCE.md); sums are
     # then taken in another order, so results differ from the rolled scan's in the last bits.
@@ -526,6 +528,11 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
     _require(is_int(c.plan_hold) and 1 <= c.plan_hold <= max(c.plan_horizon, 1), "plan_hold", c.plan_hold,
              f"must be an integer in [1, plan_horizon={c.plan_horizon}] (steps a candidate action is held)"
              if c.plan_horizon else "must be 1 without acting by rollouts (plan_horizon=0)")
+    _require(isinstance(c.plan_bounds, bool), "plan_bounds", c.plan_bounds, "must be True or False")
+    _require(not c.plan_bounds or c.plan_horizon > 0, "plan_bounds", c.plan_bounds,
+             "applies to acting by rollouts only (plan_horizon > 0; got 0)")
+    _require(not c.plan_bounds or c.plan_candidates >= 3, "plan_bounds", c.plan_bounds,
+             f"needs plan_candidates >= 3 (the policy's action, action_low and action_high; got {c.plan_candidates})")
     f = c.critic_imagined_fraction
     _require(is_num(f) and 0 <= f <= 1, "critic_imagined_fraction", f, "must be a number in [0, 1]")
     _require(f == 0 or round(f * c.batch_size) >= 1, "critic_imagined_fraction", f,
@@ -558,7 +565,7 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
 # a preset's own setting of them under another algo.
 MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction",
                      "unroll_imagination", "critic_scale", "plan_horizon", "plan_candidates",
-                     "plan_hold")
+                     "plan_hold", "plan_bounds")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,

@@ -58,13 +58,19 @@ def rollout_values(first_actions: jax.Array, obs: jax.Array, horizon: int, disco
 
 def rollout_action(obs: jax.Array, key: jax.Array, low: jax.Array, high: jax.Array, *, horizon: int,
                    candidates: int, discount: float, members: int, policy: Callable, member_step: Callable,
-                   terminal_value: Callable, hold: int = 1) -> jax.Array:
+                   terminal_value: Callable, hold: int = 1, bounds: bool = False) -> jax.Array:
     """``[A]``: the best of ``candidates`` first actions at ``obs [S]`` by :func:`rollout_values`
     (each held ``hold`` steps): the policy's action (first in ``first_actions``) and
-    ``candidates - 1`` draws from ``key``, uniform in the box ``[low, high]``."""
+    ``candidates - 1`` draws from ``key``, uniform in the box ``[low, high]``; with ``bounds`` the
+    last two of those are the box's corners ``low`` and ``high`` (the extreme, bang-bang actions,
+    which uniform draws all but never reach)."""
     chex.assert_rank(obs, 1)
+    if bounds and candidates < 3:
+        raise ValueError(f"bounds needs candidates >= 3 (the policy's action, low and high); got {candidates}")
     own = policy(obs[None])
     others = jax.random.uniform(key, (candidates - 1,) + low.shape, low.dtype, low, high)
+    if bounds:
+        others = others.at[-2].set(low).at[-1].set(high)
     first_actions = jnp.concatenate([own, others])
     values = rollout_values(first_actions, obs, horizon, discount, members, policy=policy,
                             member_step=member_step, terminal_value=terminal_value, hold=hold)

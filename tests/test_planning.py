@@ -126,6 +126,21 @@ def test_the_policys_action_is_kept_where_nothing_beats_it():
         assert float(_search(optimal)(obs, jax.random.key(k))[0]) == pytest.approx(best, abs=1e-6)
 
 
+@pytest.mark.parametrize("pull,corner", [(100.0, 1.0), (-100.0, -1.0)])
+def test_bounds_put_the_box_corners_among_the_candidates(pull, corner):
+    # A terminal value that rises steeply with s_0 (or falls): the best first action is the box's
+    # corner, which with plan_bounds is a candidate and chosen exactly; uniform draws fall short.
+    obs = jnp.array([0.1, 0.2])
+    value = lambda s: pull * s[..., 0]  # noqa: E731
+    for k in range(3):
+        key = jax.random.key(k)
+        with_bounds = float(_search(_pull_back, candidates=4, terminal_value=value, bounds=True)(obs, key)[0])
+        without = float(_search(_pull_back, candidates=4, terminal_value=value)(obs, key)[0])
+        assert with_bounds == corner and 0.0 < abs(without) < 1.0 and np.sign(without) == np.sign(corner)
+    with pytest.raises(ValueError, match="bounds needs candidates >= 3"):
+        _search(_pull_back, candidates=2, bounds=True)(obs, jax.random.key(0))
+
+
 def test_member_step_is_each_members_mean_prediction():
     ens, norm = _ensemble(), _normalizer(np.random.default_rng(2))
     params = ens.init_params(jax.random.PRNGKey(0))
@@ -165,13 +180,15 @@ def test_plan_hold_reaches_the_planner(monkeypatch):
     search = planning.rollout_action
 
     def spy(*args, **kw):
-        seen.append(kw["hold"])
+        seen.append((kw["hold"], kw["bounds"]))
         return search(*args, **kw)
 
     monkeypatch.setattr(planning, "rollout_action", spy)
     held = make_agent(Config(**TINY, plan_horizon=3, plan_candidates=4, plan_hold=3), 3, [-2.0], [2.0])
     state, _ = _fill(held)
-    assert held.act(state, jnp.zeros((2, 3))).shape == (2, 1) and seen == [3]
+    assert held.act(state, jnp.zeros((2, 3))).shape == (2, 1) and seen == [(3, False)]
+    cornered = make_agent(Config(**TINY, plan_horizon=3, plan_candidates=4, plan_bounds=True), 3, [-2.0], [2.0])
+    assert cornered.act(state, jnp.zeros((2, 3))).shape == (2, 1) and seen[-1] == (1, True)
 
 
 def test_a_planning_run_evaluates_with_the_planner():
@@ -198,6 +215,7 @@ def test_a_planning_run_evaluates_with_the_planner():
     ("plan_candidates", 1, "must be an integer >= 2"),
     ("plan_hold", 0, r"must be an integer in \[1, plan_horizon=5\]"),
     ("plan_hold", 6, r"must be an integer in \[1, plan_horizon=5\]"),
+    ("plan_bounds", 1, "must be True or False"),
 ])
 def test_planning_settings_name_the_field(field, value, why):
     with pytest.raises(ValueError, match=f"Config.{field}=.*{why}"):
@@ -211,4 +229,10 @@ def test_planning_is_mbacs_alone_and_off_by_default():
         Config(algo="sac", plan_hold=2)
     with pytest.raises(ValueError, match=r"Config.plan_hold=2: must be 1 without acting by rollouts"):
         Config(algo="mbac", plan_hold=2)
+    with pytest.raises(ValueError, match=r"Config.plan_bounds=True: applies to acting by rollouts only \(plan_horizon > 0; got 0\)"):
+        Config(algo="mbac", plan_bounds=True)
+    with pytest.raises(ValueError, match=r"Config.plan_bounds=True: needs plan_candidates >= 3 .*got 2"):
+        Config(algo="mbac", plan_horizon=5, plan_candidates=2, plan_bounds=True)
+    with pytest.raises(ValueError, match="Config.plan_bounds=True: "):
+        Config(algo="sac", plan_bounds=True)
     assert Config().plan_horizon == 0

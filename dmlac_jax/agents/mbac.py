@@ -153,7 +153,8 @@ class MBAC(AgentBase):
         then followed by the policy for the rest of ``plan_horizon`` steps through every model
         member's mean prediction, bootstrapped by the mean of the critics
         (:func:`~dmlac_jax.planning.rollout_action`). The candidates besides
-        the policy's action are drawn from a fixed key: the action is a deterministic function of
+        the policy's action are drawn from a fixed key (with ``plan_bounds``, two of them are the
+        action box's corners): the action is a deterministic function of
         ``obs``. Each of ``obs [..., S]`` is planned for on its own."""
         c = self.config
         params = jax.lax.stop_gradient(state.model.params)
@@ -168,7 +169,7 @@ class MBAC(AgentBase):
         low, high = self.action_bounds
         search = partial(planning.rollout_action, key=jax.random.key(c.seed), low=low, high=high,
                          horizon=c.plan_horizon, candidates=c.plan_candidates, discount=c.discount,
-                         members=c.ensemble_size, hold=c.plan_hold, policy=policy, terminal_value=terminal_value,
+                         members=c.ensemble_size, hold=c.plan_hold, bounds=c.plan_bounds, policy=policy, terminal_value=terminal_value,
                          member_step=partial(self.model.member_step, params, normalizer))
         flat = obs.reshape((-1, obs.shape[-1]))
         return jax.vmap(search)(flat).reshape(obs.shape[:-1] + (len(low),))
