@@ -294,6 +294,27 @@ def test_plan_compare_replays_the_final_evaluation_and_plans_on_the_same_episode
         assert same == (m == 2)
     with pytest.raises(SystemExit, match="must be in"):
         plan_compare.main([str(group), "--members", "3"])
+    # --bounds: the box's corners among the candidates, another planner; --controller: each episode
+    # beside the controller's on the same episode (here a made-up controller 25 ahead on one).
+    episodes = np.asarray(json.loads(out.read_text())["horizons"]["3"]["per_episode"])  # [steps, seeds, episodes]
+    np.testing.assert_allclose(episodes.mean(axis=2), planned, atol=0.01)
+    ahead = np.array([[0.0, 25.0], [1.0, 2.0]])
+    ceiling = tmp_path / "optimal.json"
+    ceiling.write_text(json.dumps({"evaluations": {"60": {"per_episode": (episodes[0] + ahead).tolist()}}}))
+    path = tmp_path / "bounds.json"
+    assert plan_compare.main([str(group), "--horizons", "3", "--candidates", "4", "--steps", "60", "--episodes", "2",
+                              "--controller", str(ceiling), "--json", str(path)]) == 0
+    beside = json.loads(path.read_text())["horizons"]["3"]["controller"]["60"]
+    assert beside["behind"] == [[0, 1, 25.0]] and beside["share_of_gap_from_them"] == pytest.approx(25 / 28, abs=1e-3)
+    np.testing.assert_allclose(beside["gap_per_seed"], [12.5, 1.5], atol=0.01)
+    assert "place 0 episode 1: 25.0 (89% of the gap)" in capsys.readouterr().out
+    assert plan_compare.main([str(group), "--horizons", "3", "--candidates", "4", "--steps", "60", "--episodes", "2",
+                              "--bounds", "--json", str(path)]) == 0
+    got = json.loads(path.read_text())
+    assert sorted(got["horizons"]) == ["bounds-3"] and got["bounds"] is True
+    assert not np.allclose(got["horizons"]["bounds-3"]["per_seed"], planned, atol=0.01)
+    with pytest.raises(SystemExit, match="no per-episode returns at steps"):
+        plan_compare.main([str(group), "--horizons", "3", "--steps", "70", "--controller", str(ceiling)])
 
 
 def test_plan_compare_exact_model_is_pendulum_v1s_own_step():

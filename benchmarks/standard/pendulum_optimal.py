@@ -269,6 +269,7 @@ def main(argv=None) -> int:
         all_returns.append(returns)
         iqm = float(metrics.aggregate_iqm(returns.mean(axis=1)[:, None]))
         row = {"iqm": round(iqm, 2), "per_set_mean": returns.mean(axis=1).round(2).tolist(),
+               "per_episode": returns.round(2).tolist(),
                "dp_value_iqm": (None if predicted is None else
                                 round(float(metrics.aggregate_iqm(predicted.mean(axis=1)[:, None])), 2)),
                "stored_iqm": {}, "stored_gap_per_seed": {}}
