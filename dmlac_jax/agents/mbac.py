@@ -169,7 +169,8 @@ class MBAC(AgentBase):
         low, high = self.action_bounds
         search = partial(planning.rollout_action, key=jax.random.key(c.seed), low=low, high=high,
                          horizon=c.plan_horizon, candidates=c.plan_candidates, discount=c.discount,
-                         members=c.ensemble_size, hold=c.plan_hold, bounds=c.plan_bounds, policy=policy, terminal_value=terminal_value,
+                         members=c.ensemble_size, hold=c.plan_hold, bounds=c.plan_bounds, policy=policy,
+                         terminal_value=terminal_value,
                          member_step=partial(self.model.member_step, params, normalizer))
         flat = obs.reshape((-1, obs.shape[-1]))
         return jax.vmap(search)(flat).reshape(obs.shape[:-1] + (len(low),))
