@@ -155,6 +155,11 @@ class Config:
     model_member: str = "random"  # per imagined step and sample: a "random" member, or the "mean"
     model_log_var_bounds: tuple[float, float] = (-10.0, 0.5)
     normalize: bool = True  # model inputs and targets (state changes, rewards) by running statistics
+    # Fitting the ensemble (mbac): model_updates gradient steps per update, each on fresh [K, B]
+    # draws; model_dropout, the rate of dropout on every member's hidden layers while it is fitted
+    # (DHMBPO's regulariser; imagination and planning use the full networks). 1 and 0: off.
+    model_updates: int = 1
+    model_dropout: float = 0.0
     termination: str = "learned"  # "learned": a continuation model masks imagined steps; "known": the
     # env's own rule (dmlac_jax.envs.termination.KNOWN_TERMINATIONS) does; "none": no masking
     policy_kind: str = "gaussian"  # "gaussian" (tanh-Gaussian, tuned temperature) or "deterministic"
@@ -485,6 +490,10 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
     _require(is_int(c.ensemble_size) and c.ensemble_size >= 1, "ensemble_size", c.ensemble_size,
              "must be a positive integer")
     _require(is_int(c.horizon) and c.horizon >= 1, "horizon", c.horizon, "must be a positive integer")
+    _require(is_int(c.model_updates) and c.model_updates >= 1, "model_updates", c.model_updates,
+             "must be a positive integer (the ensemble's gradient steps per update)")
+    _require(is_num(c.model_dropout) and 0 <= c.model_dropout < 1, "model_dropout", c.model_dropout,
+             "must be a number in [0, 1) (the rate of dropout while the model is fitted; 0: none)")
     for name, options in (("model_kind", MODEL_KINDS), ("model_member", MODEL_MEMBERS),
                           ("termination", TERMINATIONS), ("policy_kind", POLICY_KINDS),
                           ("value_kind", VALUE_KINDS), ("critic_target", CRITIC_TARGETS),
@@ -565,7 +574,7 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
 # a preset's own setting of them under another algo.
 MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction",
                      "unroll_imagination", "critic_scale", "plan_horizon", "plan_candidates",
-                     "plan_hold", "plan_bounds")
+                     "plan_hold", "plan_bounds", "model_updates", "model_dropout")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,

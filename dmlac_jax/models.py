@@ -99,7 +99,9 @@ class ModelEnsemble:
     continuation (``learned_termination``) or 1. ``disagreement_bonus`` (beta > 0): every imagined
     reward gains ``beta * mean_i std_k mu_ki``, the members' spread of their predicted changes
     (:meth:`disagreement`; optimism where the data is thin); every member is then evaluated on
-    every sample and the random member drawn per sample from their outputs."""
+    every sample and the random member drawn per sample from their outputs. ``dropout``: the rate
+    of dropout on every member's hidden layers while it is fitted (:meth:`apply_members` with a
+    ``dropout_key``, DHMBPO's regulariser); imagination and planning use the full networks."""
 
     obs_dim: int
     action_low: tuple[float, ...]
@@ -116,11 +118,12 @@ class ModelEnsemble:
     termination_env: str | None = None
     obs_scale: tuple[float, ...] | None = None
     disagreement_bonus: float = 0.0
+    dropout: float = 0.0
 
     @property
     def net(self) -> DynamicsNet:
         return DynamicsNet(self.obs_dim, tuple(self.hidden), self.activation, self.layer_norm, self.gaussian,
-                           tuple(self.log_var_bounds))
+                           tuple(self.log_var_bounds), self.dropout)
 
     def init_params(self, key: chex.PRNGKey) -> Any:
         """``[K, ...]`` parameters, each member from its own key."""
@@ -158,13 +161,18 @@ class ModelEnsemble:
 
     # ------------------------------------------------------------------ evaluation
 
-    def apply_members(self, params: Any, normalizer: Normalizer, obs: jax.Array,
-                      action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    def apply_members(self, params: Any, normalizer: Normalizer, obs: jax.Array, action: jax.Array,
+                      dropout_key: chex.PRNGKey | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Member ``k`` on its own inputs ``obs [K, N, S]``, ``action [K, N, A]``:
-        ``(mean [K, N, S+1], log_var [K, N, S+1], logit [K, N])`` in normalised units."""
+        ``(mean [K, N, S+1], log_var [K, N, S+1], logit [K, N])`` in normalised units. With a
+        ``dropout_key`` (and ``dropout > 0``) each member drops units with its own masks, drawn
+        anew for every sample."""
         chex.assert_rank([obs, action], 3)
         s_n, a_n = self.inputs(normalizer, obs, action)
-        return jax.vmap(self.net.apply)(params, s_n, a_n)
+        if dropout_key is None or not self.dropout:
+            return jax.vmap(self.net.apply)(params, s_n, a_n)
+        dropped = lambda p, s, a, k: self.net.apply(p, s, a, False, rngs={"dropout": k})  # noqa: E731
+        return jax.vmap(dropped)(params, s_n, a_n, jax.random.split(dropout_key, self.size))
 
     def apply_every_member(self, params: Any, normalizer: Normalizer, obs: jax.Array,
                            action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -108,15 +108,19 @@ class MLP(nn.Module):
     activation: str = "elu"
     bias_init: str = "zeros"
     layer_norm: bool = False  # LayerNorm between each hidden layer's product and its activation
+    dropout: float = 0.0  # the rate of dropout on every hidden layer's output (0: none)
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, deterministic: bool = True) -> jax.Array:
+        """``deterministic=False`` applies the dropout (its mask from the ``"dropout"`` rng)."""
         act = ACTIVATIONS[self.activation]
         dense = partial(nn.Dense, kernel_init=_kernel_init, bias_init=BIAS_INITS[self.bias_init],
                         dot_general=dense_dot_general)
         for width in self.hidden:
             x = dense(width)(x)
             x = act(nn.LayerNorm()(x) if self.layer_norm else x)
+            if self.dropout:
+                x = nn.Dropout(self.dropout, deterministic=deterministic)(x)
         return dense(self.out_dim)(x)
 
 
@@ -277,13 +281,15 @@ class DynamicsNet(nn.Module):
     layer_norm: bool = True
     gaussian: bool = True
     log_var_bounds: tuple[float, float] = (-10.0, 0.5)
+    dropout: float = 0.0  # on every hidden layer while the model is fitted (``deterministic=False``)
 
     @nn.compact
-    def __call__(self, state: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    def __call__(self, state: jax.Array, action: jax.Array,
+                 deterministic: bool = True) -> tuple[jax.Array, jax.Array, jax.Array]:
         d = self.obs_dim + 1
         width = 2 * d + 1 if self.gaussian else d + 1
-        out = MLP(self.hidden, width, self.activation, "zeros", self.layer_norm, name="mlp")(
-            jnp.concatenate([state, action], axis=-1))
+        out = MLP(self.hidden, width, self.activation, "zeros", self.layer_norm, self.dropout, name="mlp")(
+            jnp.concatenate([state, action], axis=-1), deterministic)
         mean, logit = out[..., :d], out[..., -1]
         if not self.gaussian:
             return mean, jnp.zeros_like(mean), logit

@@ -5,6 +5,7 @@ through every path (pure JAX with a checkpoint resume, the Gymnasium host loop).
 import math
 from functools import partial
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -640,3 +641,81 @@ def test_the_docs_table_gives_each_fields_true_default():
     for field, text in documented.items():
         assert hasattr(Config, field), field
         assert ast.literal_eval(text) == getattr(Config, field), (field, text, getattr(Config, field))
+
+
+def test_model_dropout_is_unbiased_member_by_member_and_off_outside_fitting():
+    """With a dropout key each member drops hidden units with its own masks, scaled so that the
+    expected output is the full network's (one hidden layer: the output is linear in it); without
+    a key, the same parameters give the network without dropout exactly."""
+    rate = 0.25
+    ens, plain = _ensemble(hidden=(32,), dropout=rate), _ensemble(hidden=(32,))
+    norm = _normalizer(np.random.default_rng(5))
+    params = plain.init_params(jax.random.PRNGKey(0))  # dropout has no parameters of its own
+    assert jax.tree.structure(params) == jax.tree.structure(ens.init_params(jax.random.PRNGKey(0)))
+    rows = 40_000
+    obs = jnp.broadcast_to(jnp.array([0.3, -0.2, 0.5]), (4, rows, 3))
+    act = jnp.full((4, rows, 1), 0.7)
+    full = plain.apply_members(params, norm, obs[:, :1], act[:, :1])
+    for got, want in zip(ens.apply_members(params, norm, obs[:, :1], act[:, :1]), full):
+        np.testing.assert_array_equal(got, want)
+    dropped, _, _ = ens.apply_members(params, norm, obs, act, jax.random.PRNGKey(7))
+    mean, std = np.asarray(dropped.mean(axis=1)), np.asarray(dropped.std(axis=1))
+    assert std.min() > 0  # the masks differ from sample to sample
+    np.testing.assert_allclose(mean, np.asarray(full[0][:, 0]), atol=5 * std.max() / np.sqrt(rows))
+    # Members with the same parameters and inputs still meet different masks.
+    same = jax.tree.map(lambda x: jnp.broadcast_to(x[:1], x.shape), params)
+    out, _, _ = ens.apply_members(same, norm, obs[:, :8], act[:, :8], jax.random.PRNGKey(8))
+    assert not np.allclose(out[0], out[1])
+    # A hidden unit's output is 0 (at the rate) or its full value over 1 - rate.
+    def hidden(deterministic, **kw):
+        member0 = jax.tree.map(lambda x: x[0], params)
+        s_n, a_n = ens.inputs(norm, obs[0, :4000], act[0, :4000])
+        _, state = ens.net.apply(member0, s_n, a_n, deterministic, **kw,
+                                 capture_intermediates=lambda m, _: isinstance(m, nn.Dropout))
+        return np.asarray(jax.tree.leaves(state["intermediates"])[0])
+
+    kept, dropped_units = hidden(True), hidden(False, rngs={"dropout": jax.random.PRNGKey(9)})
+    zero = dropped_units == 0
+    assert zero.mean() == pytest.approx(rate, abs=0.01)
+    np.testing.assert_allclose(dropped_units[~zero], kept[~zero] / (1 - rate), rtol=1e-5, atol=1e-7)
+
+
+def test_model_updates_take_that_many_gradient_steps_on_fresh_draws():
+    agent = make_agent(Config(**TINY), 3, [-2.0], [2.0])
+    twice = make_agent(Config(**{**TINY, "model_updates": 2}), 3, [-2.0], [2.0])
+    state, replay = _fill(agent)
+    key = jax.random.PRNGKey(3)
+    got, metrics = jax.jit(twice._model_update)(state.model, replay, key)
+    k1, k2 = jax.random.split(key, 2)
+    step = jax.jit(agent._model_gradient_step)
+    want, want_metrics = step(step(state.model, replay, k1)[0], replay, k2)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(metrics["model_loss"], want_metrics["model_loss"], rtol=1e-5)
+    once, _ = jax.jit(agent._model_update)(state.model, replay, key)  # the default: one step, the key as it is
+    for a, b in zip(jax.tree.leaves(once), jax.tree.leaves(step(state.model, replay, key)[0])):
+        np.testing.assert_array_equal(a, b)
+    assert not np.allclose(jax.tree.leaves(once.params)[0], jax.tree.leaves(got.params)[0])
+
+
+@pytest.mark.parametrize("overrides", [dict(model_dropout=0.01), dict(model_updates=2)])
+def test_model_fitting_options_train_every_learner(overrides):
+    agent = make_agent(Config(**{**TINY, **overrides}), 3, [-2.0], [2.0])
+    state, replay = _fill(agent)
+    new, _, metrics = jax.jit(agent.update_once)(state, replay, jax.random.PRNGKey(1))
+    assert all(np.isfinite(float(v)) for v in metrics.values()), metrics
+    for name in ("policy", "critic", "model"):
+        before, after = jax.tree.leaves(getattr(state, name).params), jax.tree.leaves(getattr(new, name).params)
+        assert any(not np.array_equal(a, b) for a, b in zip(before, after)), name
+
+
+def test_model_fitting_options_are_validated_and_mbacs_alone():
+    for field, bad in (("model_updates", 0), ("model_updates", 1.5), ("model_dropout", 1.0),
+                       ("model_dropout", -0.1), ("model_dropout", True)):
+        with pytest.raises(ValueError, match=f"Config.{field}="):
+            Config(algo="mbac", **{field: bad})
+    with pytest.raises(ValueError, match="Config.model_dropout=0.01: applies to algo='mbac' only"):
+        Config(algo="sac", model_dropout=0.01)
+    with pytest.raises(ValueError, match="Config.model_updates=2: applies to algo='mbac' only"):
+        Config(algo="dmlac", model_updates=2)
+    assert (Config().model_updates, Config().model_dropout) == (1, 0.0)

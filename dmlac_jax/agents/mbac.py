@@ -68,7 +68,7 @@ class MBAC(AgentBase):
                              normalize=c.normalize, member=c.model_member,
                              learned_termination=c.termination == "learned",
                              termination_env=c.env if c.termination == "known" else None, obs_scale=c.obs_scale,
-                             disagreement_bonus=c.disagreement_bonus)
+                             disagreement_bonus=c.disagreement_bonus, dropout=c.model_dropout)
 
     @property
     def networks(self) -> dict[str, nn.Module]:
@@ -234,11 +234,26 @@ class MBAC(AgentBase):
         return jax.tree.map(lambda x, y: jnp.concatenate([x, y[m:]]), imagined, real)
 
     def _model_update(self, model: ModelState, replay_state: ReplayState, key: jax.Array):
+        """``model_updates`` gradient steps of the ensemble, each on fresh ``[K, B]`` draws; the
+        metrics are the last step's."""
+        if self.config.model_updates == 1:  # the key used as it is: runs without the option unchanged
+            return self._model_gradient_step(model, replay_state, key)
+
+        def step(model, k):
+            return self._model_gradient_step(model, replay_state, k)
+
+        model, metrics = jax.lax.scan(step, model, jax.random.split(key, self.config.model_updates))
+        return model, jax.tree.map(lambda x: x[-1], metrics)
+
+    def _model_gradient_step(self, model: ModelState, replay_state: ReplayState, key: jax.Array):
         c, ensemble = self.config, self.model
+        k_dropout = None
+        if c.model_dropout:  # only then is the key split: runs without dropout keep their draws
+            key, k_dropout = jax.random.split(key)
         b = self.replay_buffer.sample_uniform(replay_state, key, (c.ensemble_size, c.batch_size)).batch  # [K, B, ...]
         targets = ensemble.targets(model.normalizer, b.obs, b.reward, b.next_obs)
         continues = 1.0 - b.terminated.astype(jnp.float32)
-        member_apply = lambda p: ensemble.apply_members(p, model.normalizer, b.obs, b.action)  # noqa: E731
+        member_apply = lambda p: ensemble.apply_members(p, model.normalizer, b.obs, b.action, k_dropout)  # noqa: E731
         (loss, mse), grads = jax.value_and_grad(
             partial(losses.model_ensemble_loss, member_apply=member_apply, gaussian=ensemble.gaussian,
                     learned_termination=ensemble.learned_termination), has_aux=True
