@@ -44,8 +44,9 @@ class MBAC(AgentBase):
     states, and with ``critic_imagined_fraction`` a share of the critics' rows is imagined from
     them, :meth:`with_imagined_rows`):
 
-    1. every model member on its own minibatch (``[K, B]`` draws): the Gaussian NLL (or squared
-       error) of the normalised change and reward, plus the continuation's cross-entropy;
+    1. every model member on its own minibatch (``[K, B]`` draws, ``model_updates`` times, with
+       ``model_dropout`` on its hidden layers): the Gaussian NLL (or squared error) of the
+       normalised change and reward, plus the continuation's cross-entropy;
     2. the critics towards targets imagined with the updated model (``n_step``, ``lam``): for Q,
        ``r + gamma (1 - d) G^lam(s')``; for V, ``R~^lam(s)`` (eqs. 4.9-4.10 with soft rewards and
        continuation), each bootstrapped by the min (or mean) of a random pair of target critics;
