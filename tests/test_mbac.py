@@ -383,7 +383,8 @@ def _fill(agent, n=64, seed=0, reward=None):
 @pytest.mark.parametrize("overrides", [dict(), dict(value_kind="v", policy_kind="deterministic",
                                                     model_kind="deterministic", model_member="mean",
                                                     termination="none", actor_lambda=0.7, grad_clip=1.0),
-                                       dict(disagreement_bonus=0.5)])
+                                       dict(disagreement_bonus=0.5), dict(model_dropout=0.01),
+                                       dict(model_updates=2)])
 def test_update_changes_every_learner_and_is_finite(overrides):
     agent = make_agent(Config(**{**TINY, **overrides}), 3, [-2.0], [2.0])
     state, replay = _fill(agent)
@@ -696,17 +697,6 @@ def test_model_updates_take_that_many_gradient_steps_on_fresh_draws():
     for a, b in zip(jax.tree.leaves(once), jax.tree.leaves(step(state.model, replay, key)[0])):
         np.testing.assert_array_equal(a, b)
     assert not np.allclose(jax.tree.leaves(once.params)[0], jax.tree.leaves(got.params)[0])
-
-
-@pytest.mark.parametrize("overrides", [dict(model_dropout=0.01), dict(model_updates=2)])
-def test_model_fitting_options_train_every_learner(overrides):
-    agent = make_agent(Config(**{**TINY, **overrides}), 3, [-2.0], [2.0])
-    state, replay = _fill(agent)
-    new, _, metrics = jax.jit(agent.update_once)(state, replay, jax.random.PRNGKey(1))
-    assert all(np.isfinite(float(v)) for v in metrics.values()), metrics
-    for name in ("policy", "critic", "model"):
-        before, after = jax.tree.leaves(getattr(state, name).params), jax.tree.leaves(getattr(new, name).params)
-        assert any(not np.array_equal(a, b) for a, b in zip(before, after)), name
 
 
 def test_model_fitting_options_are_validated_and_mbacs_alone():

@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import json
 import os
 import sys
 import time
@@ -99,8 +100,6 @@ def first_members(m: int) -> contextlib.AbstractContextManager:
 def controller_episodes(path: str, steps: list[int], offsets: list[int], episodes: int) -> np.ndarray:
     """``[steps, seeds, episodes]``: the controller's return on each episode a seed of the group meets
     (its place's set), from a ``pendulum_optimal.py`` output."""
-    import json
-
     with open(path) as f:
         evaluations = json.load(f)["evaluations"]
     missing = [t for t in steps if "per_episode" not in evaluations.get(str(t), {})]
