@@ -155,6 +155,10 @@ class Config:
     model_member: str = "random"  # per imagined step and sample: a "random" member, or the "mean"
     model_log_var_bounds: tuple[float, float] = (-10.0, 0.5)
     normalize: bool = True  # model inputs and targets (state changes, rewards) by running statistics
+    # The policy and critics see the states normalised by the same running state statistics, in the
+    # real and the imagined steps alike (mbac; DHMBPO's normalised policy-optimisation inputs). Off:
+    # they see the raw states.
+    normalize_actor_critic: bool = False
     # Fitting the ensemble (mbac): model_updates gradient steps per update, each on fresh [K, B]
     # draws; model_dropout, the rate of dropout on every member's hidden layers while it is fitted
     # (DHMBPO's regulariser; imagination and planning use the full networks). 1 and 0: off.
@@ -514,7 +518,7 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
              "must be None or a positive number")
     _require(c.reset_every is None or (is_int(c.reset_every) and c.reset_every >= 1), "reset_every",
              c.reset_every, "must be None or a positive integer (updates between resets)")
-    for name in ("normalize", "layer_norm"):
+    for name in ("normalize", "normalize_actor_critic", "layer_norm"):
         _require(isinstance(getattr(c, name), bool), name, getattr(c, name), "must be a bool")
     if c.termination == "known":
         from dmlac_jax.envs.termination import KNOWN_TERMINATIONS
@@ -574,7 +578,7 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
 # a preset's own setting of them under another algo.
 MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction",
                      "unroll_imagination", "critic_scale", "plan_horizon", "plan_candidates",
-                     "plan_hold", "plan_bounds", "model_updates", "model_dropout")
+                     "plan_hold", "plan_bounds", "model_updates", "model_dropout", "normalize_actor_critic")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,

@@ -384,7 +384,7 @@ def _fill(agent, n=64, seed=0, reward=None):
                                                     model_kind="deterministic", model_member="mean",
                                                     termination="none", actor_lambda=0.7, grad_clip=1.0),
                                        dict(disagreement_bonus=0.5), dict(model_dropout=0.01),
-                                       dict(model_updates=2)])
+                                       dict(model_updates=2), dict(normalize_actor_critic=True)])
 def test_update_changes_every_learner_and_is_finite(overrides):
     agent = make_agent(Config(**{**TINY, **overrides}), 3, [-2.0], [2.0])
     state, replay = _fill(agent)
@@ -480,7 +480,7 @@ def test_imagined_rows_replace_the_first_share_of_the_critics_batch():
     batch = agent.replay_buffer.sample_uniform(replay, jax.random.PRNGKey(3), 32).batch
     starts = batch.obs[::-1] + 5.0  # any states
     model_step = agent.model_step(state.model)
-    policy = partial(agent.policy_sample, state.policy.params)
+    policy = partial(agent.policy_sample, state.model.normalizer, state.policy.params)
     key = jax.random.PRNGKey(4)
     mixed = agent.with_imagined_rows(batch, starts, model_step, policy, key)
     k_pi, k_model = jax.random.split(key)
@@ -571,10 +571,11 @@ def test_a_scaled_critic_maps_its_outputs_by_the_rewards_running_statistics():
     assert float(center) == pytest.approx(rewards.mean() / 0.1, rel=1e-5)
     assert float(width) == pytest.approx(rewards.std() / 0.1, rel=1e-4)  # population std
     obs, action = jnp.ones((4, 3)), jnp.zeros((4, 1))
-    raw = agent.critic_values(state.critic.params, obs, action, None)
-    np.testing.assert_allclose(agent.critic_values(state.critic.params, obs, action, (center, width)),
+    plain = make_agent(Config(**{**TINY, "discount": 0.9}), 3, [-2.0], [2.0])
+    raw = plain.critic_values(state.critic.params, state.model.normalizer, obs, action)
+    np.testing.assert_allclose(agent.critic_values(state.critic.params, state.model.normalizer, obs, action),
                                center + width * raw, rtol=1e-6)
-    assert make_agent(Config(**TINY), 3, [-2.0], [2.0]).value_scale(state.model.normalizer) is None  # off
+    assert plain.value_scale(state.model.normalizer) is None  # off
 
 
 def test_a_scaled_critic_starts_at_the_value_of_a_constant_reward():
@@ -709,3 +710,40 @@ def test_model_fitting_options_are_validated_and_mbacs_alone():
     with pytest.raises(ValueError, match="Config.model_updates=2: applies to algo='mbac' only"):
         Config(algo="dmlac", model_updates=2)
     assert (Config().model_updates, Config().model_dropout) == (1, 0.0)
+
+
+def test_normalized_actor_critic_inputs_are_the_states_standardised_by_the_seen_states():
+    """With normalize_actor_critic the policy (acting, sampling) and critics see ``(s - mean) / std``
+    of the states seen so far (numpy's); without it, the raw states. The update then differs."""
+    agent = make_agent(Config(**{**TINY, "normalize_actor_critic": True}), 3, [-2.0], [2.0])
+    plain = make_agent(Config(**TINY), 3, [-2.0], [2.0])
+    state, replay = _fill(agent)
+    seen = np.asarray(replay.data.obs[:64], np.float64)
+    obs = jnp.asarray(np.random.default_rng(3).normal(2.0, 3.0, size=(5, 3)), jnp.float32)
+    standardised = jnp.asarray((np.asarray(obs) - seen.mean(0)) / seen.std(0), jnp.float32)
+    norm, key = state.model.normalizer, jax.random.PRNGKey(4)
+    np.testing.assert_allclose(agent.network_inputs(norm, obs), standardised, rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(plain.network_inputs(norm, obs), obs)
+    # Each network of the normalised agent is the plain one's applied to the standardised states.
+    exact = agent.network_inputs(norm, obs)
+    for got, want in zip(agent.policy_sample(norm, state.policy.params, obs, key),
+                         plain.policy_sample(norm, state.policy.params, exact, key)):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(agent.act(state, obs), plain.act(state, exact))
+    np.testing.assert_array_equal(agent.behaviour_action(state, obs, key), plain.behaviour_action(state, exact, key))
+    action = jnp.zeros((5, 1))
+    np.testing.assert_array_equal(agent.critic_values(state.critic.params, norm, obs, action),
+                                  plain.critic_values(state.critic.params, norm, exact, action))
+    assert not np.allclose(agent.act(state, obs), plain.act(state, obs))
+    new, _, _ = jax.jit(agent.update_once)(state, replay, key)
+    new_plain, _, _ = jax.jit(plain.update_once)(state, replay, key)
+    for name in ("policy", "critic"):  # (Adam's first step is about lr * sign(g): some signs differ)
+        leaves = zip(jax.tree.leaves(getattr(new, name).params), jax.tree.leaves(getattr(new_plain, name).params))
+        assert any(not np.array_equal(a, b) for a, b in leaves), name
+    for a, b in zip(jax.tree.leaves(new.model), jax.tree.leaves(new_plain.model)):  # the model is not affected
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="Config.normalize_actor_critic=1: must be a bool"):
+        Config(algo="mbac", normalize_actor_critic=1)
+    with pytest.raises(ValueError, match="Config.normalize_actor_critic=True: applies to algo='mbac' only"):
+        Config(algo="sac", normalize_actor_critic=True)
+    assert Config().normalize_actor_critic is False

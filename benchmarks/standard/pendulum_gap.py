@@ -173,8 +173,7 @@ def _agent_functions(result):
     if result.config.algo == "sac":
         values = jax.jit(lambda s, o, u: agent.networks["q"].apply(s.q.params, o, u).mean(axis=0))
     elif result.config.algo == "mbac" and result.config.value_kind == "q":
-        values = jax.jit(lambda s, o, u: agent.critic_values(s.critic.params, o, u,
-                                                             agent.value_scale(s.model.normalizer)).mean(axis=0))
+        values = jax.jit(lambda s, o, u: agent.critic_values(s.critic.params, s.model.normalizer, o, u).mean(axis=0))
     else:
         return act, None
 

@@ -126,9 +126,18 @@ class MBAC(AgentBase):
 
     # ------------------------------------------------------------------ acting
 
-    def policy_sample(self, params, obs: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def network_inputs(self, normalizer: Normalizer, obs: jax.Array) -> jax.Array:
+        """``[..., S]``: the states as the policy and critics see them: ``(s - mean) / std`` by the
+        model's running state statistics with ``normalize_actor_critic``, ``obs`` as it is without."""
+        if not self.config.normalize_actor_critic:
+            return obs
+        return (obs - normalizer.obs.mean) / normalizer.obs.std
+
+    def policy_sample(self, normalizer: Normalizer, params, obs: jax.Array,
+                      key: jax.Array) -> tuple[jax.Array, jax.Array]:
         """``(action [..., A], log pi(action|obs) [...])``: a reparameterised sample of the
         tanh-Gaussian policy, or the deterministic policy's action at log-probability 0."""
+        obs = self.network_inputs(normalizer, obs)
         if not self.stochastic:
             action = self.networks["policy"].apply(params, obs)
             return action, jnp.zeros(action.shape[:-1], action.dtype)
@@ -144,6 +153,7 @@ class MBAC(AgentBase):
 
     def policy_action(self, state: MBACState, obs: jax.Array) -> jax.Array:
         """The policy's deterministic action ``squash(mean(s))``, or ``mu(s)``, for ``obs [..., S]``."""
+        obs = self.network_inputs(state.model.normalizer, obs)
         if not self.stochastic:
             return self.networks["policy"].apply(state.policy.params, obs)
         mean, _ = self.networks["policy"].apply(state.policy.params, obs)
@@ -160,12 +170,11 @@ class MBAC(AgentBase):
         c = self.config
         params = jax.lax.stop_gradient(state.model.params)
         normalizer = state.model.normalizer
-        scale = self.value_scale(normalizer)
         policy = partial(self.policy_action, state)
 
         def terminal_value(states):
             actions = policy(states) if c.value_kind == "q" else None
-            return jnp.mean(self.critic_values(state.critic.params, states, actions, scale), axis=0)
+            return jnp.mean(self.critic_values(state.critic.params, normalizer, states, actions), axis=0)
 
         low, high = self.action_bounds
         search = partial(planning.rollout_action, key=jax.random.key(c.seed), low=low, high=high,
@@ -178,7 +187,7 @@ class MBAC(AgentBase):
 
     def behaviour_action(self, state: MBACState, obs: jax.Array, key: jax.Array) -> jax.Array:
         """A sample of a Gaussian policy; the deterministic policy's action (then exploration)."""
-        return self.policy_sample(state.policy.params, obs, jax.random.fold_in(key, 1))[0]
+        return self.policy_sample(state.model.normalizer, state.policy.params, obs, jax.random.fold_in(key, 1))[0]
 
     def transition_errors(self, state: MBACState, transition: Transition) -> jax.Array:
         raise NotImplementedError("mbac uses uniform replay (Config.replay), so it has no priorities")
@@ -194,13 +203,13 @@ class MBAC(AgentBase):
         horizon = 1.0 / (1.0 - self.config.discount)
         return normalizer.reward.mean[0] * horizon, normalizer.reward.std[0] * horizon
 
-    def critic_values(self, params, obs: jax.Array, action: jax.Array | None,
-                      scale: tuple[jax.Array, jax.Array] | None) -> jax.Array:
-        """``[N, ...]``: every critic member's ``Q(s, a)`` or ``V(s)``: ``center + width * output``
-        with ``scale`` (:meth:`value_scale` of the agent's normaliser), its network's output with
-        ``None``."""
-        apply = self.networks["critic"].apply
+    def critic_values(self, params, normalizer: Normalizer, obs: jax.Array, action: jax.Array | None) -> jax.Array:
+        """``[N, ...]``: every critic member's ``Q(s, a)`` or ``V(s)`` of the states ``obs [..., S]``
+        (:meth:`network_inputs`): its network's output, or ``center + width * output`` by the
+        :meth:`value_scale` of ``normalizer``."""
+        apply, obs = self.networks["critic"].apply, self.network_inputs(normalizer, obs)
         out = apply(params, obs, action) if self.config.value_kind == "q" else apply(params, obs)
+        scale = self.value_scale(normalizer)
         if scale is None:
             return out
         center, width = scale
@@ -274,9 +283,8 @@ class MBAC(AgentBase):
         b = self.replay_buffer.sample_uniform(replay_state, k_draw, c.batch_size).batch
         log_alpha = state.temperature.params["log_alpha"]
         alpha = jnp.exp(log_alpha) if self.stochastic else jnp.float32(0.0)
-        current_policy = partial(self.policy_sample, state.policy.params)
-        scale = self.value_scale(model.normalizer)
-        target_critic = partial(self.critic_values, state.critic.target_params, scale=scale)
+        current_policy = partial(self.policy_sample, model.normalizer, state.policy.params)
+        target_critic = partial(self.critic_values, state.critic.target_params, model.normalizer)
         # Off by default (branch_steps=0, critic_imagined_fraction=0): the replay's draws as they are,
         # and no extra key is drawn, so runs without them are unchanged.
         starts = b.obs  # the actor's start states
@@ -301,17 +309,18 @@ class MBAC(AgentBase):
                 model_step=model_step, unroll=c.unroll_imagination,
                 bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair))
         (critic_loss, _), grads = jax.value_and_grad(losses.ensemble_regression_loss, has_aux=True)(
-            state.critic.params, lambda p: self.critic_values(p, b.obs, b.action, scale), targets)
+            state.critic.params, lambda p: self.critic_values(p, model.normalizer, b.obs, b.action), targets)
         critic = gradient_step(state.critic, clip_members(grads, c.grad_clip), opts["critic"])
 
         fixed_critic = jax.lax.stop_gradient(critic.params)
 
         def terminal_value(states, actions, log_probs):
-            values = jnp.mean(self.critic_values(fixed_critic, states, actions, scale), axis=0)
+            values = jnp.mean(self.critic_values(fixed_critic, model.normalizer, states, actions), axis=0)
             return values - alpha * log_probs if c.value_kind == "q" else values
 
         (policy_loss, (objective, log_prob)), grads = jax.value_and_grad(
-            partial(losses.pathwise_actor_loss, policy_sample=self.policy_sample, model_step=model_step,
+            partial(losses.pathwise_actor_loss, policy_sample=partial(self.policy_sample, model.normalizer),
+                    model_step=model_step,
                     terminal_value=terminal_value, unroll=c.unroll_imagination), has_aux=True
         )(state.policy.params, starts, jax.lax.stop_gradient(alpha), c.discount, c.horizon, k_actor, c.actor_lambda)
         policy = gradient_step(state.policy, grads, opts["policy"])
