@@ -56,6 +56,10 @@ class RunningStats:
         var = self.m2 / jnp.maximum(self.count, 1.0)
         return jnp.where(self.count >= 2, jnp.sqrt(jnp.maximum(var, 1e-8)), 1.0)
 
+    def standardize(self, x: jax.Array) -> jax.Array:
+        """``(x - mean) / std`` for ``x [..., D]``."""
+        return (x - self.mean) / self.std
+
 
 @struct.dataclass
 class Normalizer:
@@ -140,15 +144,15 @@ class ModelEnsemble:
         a_n = (action - 0.5 * (high + low)) / (0.5 * (high - low))
         if not self.normalize:
             return obs, a_n
-        return (obs - normalizer.obs.mean) / normalizer.obs.std, a_n
+        return normalizer.obs.standardize(obs), a_n
 
     def targets(self, normalizer: Normalizer, obs: jax.Array, reward: jax.Array,
                 next_obs: jax.Array) -> jax.Array:
         """``[..., S + 1]``: the (normalised) change ``s' - s`` and reward the members fit."""
         delta, r = next_obs - obs, reward[..., None]
         if self.normalize:
-            delta = (delta - normalizer.delta.mean) / normalizer.delta.std
-            r = (r - normalizer.reward.mean) / normalizer.reward.std
+            delta = normalizer.delta.standardize(delta)
+            r = normalizer.reward.standardize(r)
         return jnp.concatenate([delta, r], axis=-1)
 
     def decode(self, normalizer: Normalizer, obs: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -50,6 +50,8 @@ def test_running_stats_match_numpy():
         stats = stats.update(jnp.asarray(x))
     np.testing.assert_allclose(stats.mean, xs.mean(0), rtol=1e-5)
     np.testing.assert_allclose(stats.std, xs.std(0), rtol=1e-4)
+    np.testing.assert_allclose(stats.standardize(jnp.asarray(xs[:3])), (xs[:3] - xs.mean(0)) / xs.std(0),
+                               rtol=1e-4, atol=1e-5)
     assert float(RunningStats.zeros(2).update(jnp.ones(2)).std[0]) == 1.0  # one sample: no scale yet
 
 

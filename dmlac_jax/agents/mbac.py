@@ -131,7 +131,7 @@ class MBAC(AgentBase):
         model's running state statistics with ``normalize_actor_critic``, ``obs`` as it is without."""
         if not self.config.normalize_actor_critic:
             return obs
-        return (obs - normalizer.obs.mean) / normalizer.obs.std
+        return normalizer.obs.standardize(obs)
 
     def policy_sample(self, normalizer: Normalizer, params, obs: jax.Array,
                       key: jax.Array) -> tuple[jax.Array, jax.Array]:
