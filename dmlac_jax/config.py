@@ -23,6 +23,7 @@ POLICY_KINDS = ("gaussian", "deterministic")
 VALUE_KINDS = ("q", "v")
 CRITIC_TARGETS = ("min", "mean")
 CRITIC_SCALES = ("none", "reward")
+LAMBDA_WEIGHTS = ("normalized", "truncated")
 MATMUL_PRECISIONS = ("default", "high", "highest")
 REPLAYS = ("auto", "prioritized", "uniform", "original")
 NEW_PRIORITIES = ("max", "error")
@@ -171,6 +172,10 @@ class Config:
     actor_lambda: float | None = None  # None: the H-step objective; a number: lam-weighted over 1..H
     value_kind: str = "q"  # "q" or "v" (the thesis)
     critic_target: str = "min"  # of a random pair of target critics: "min" or "mean"
+    # How the critics' targets mix their i-step returns (mbac): "normalized", eq. 4.10's weights
+    # lam^(i-1) / sum (lam = 1: the mean of the returns); "truncated", the truncated lambda-return
+    # (1 - lam) lam^(i-1), the rest lam^(n-1) on the longest (lam = 1: the n-step return).
+    lambda_weights: str = "normalized"
     # The critics' output scale: "none", or "reward": every critic's value is mu_r / (1 - gamma) +
     # sigma_r / (1 - gamma) * (its network's output), mu_r and sigma_r the running mean and std of
     # the rewards seen, so the networks' outputs stay of order one while the values grow to hundreds
@@ -501,7 +506,7 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
     for name, options in (("model_kind", MODEL_KINDS), ("model_member", MODEL_MEMBERS),
                           ("termination", TERMINATIONS), ("policy_kind", POLICY_KINDS),
                           ("value_kind", VALUE_KINDS), ("critic_target", CRITIC_TARGETS),
-                          ("critic_scale", CRITIC_SCALES),
+                          ("critic_scale", CRITIC_SCALES), ("lambda_weights", LAMBDA_WEIGHTS),
                           ("matmul_precision", MATMUL_PRECISIONS)):
         _require(getattr(c, name) in options, name, getattr(c, name), f"must be one of {options}")
     _require(isinstance(c.model_hidden, tuple) and len(c.model_hidden) >= 1
@@ -578,7 +583,8 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
 # a preset's own setting of them under another algo.
 MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction",
                      "unroll_imagination", "critic_scale", "plan_horizon", "plan_candidates",
-                     "plan_hold", "plan_bounds", "model_updates", "model_dropout", "normalize_actor_critic")
+                     "plan_hold", "plan_bounds", "model_updates", "model_dropout", "normalize_actor_critic",
+                     "lambda_weights")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,
@@ -636,8 +642,9 @@ PRESETS.update({
 # What a standard preset sets for algo="mbac" alone, on top of PRESETS: fields sac and ddpg do not
 # read (the critics' value expansion), so their configs of the preset stay as they were run.
 MBAC_PRESET_SETTINGS: dict[str, dict[str, Any]] = {
-    # Value expansion through the model: the critics' targets take one real step, then 5 imagined
-    # ones (lambda = 1); the imagination unrolled (docs/STANDARD.md, "HalfCheetah-v5").
+    # Value expansion through the model: the critics' targets are the mean (eq. 4.10 at lambda = 1)
+    # of the returns of one real step and then 0 to 5 imagined ones; the imagination unrolled
+    # (docs/STANDARD.md, "HalfCheetah-v5").
     "halfcheetah-v5": dict(n_step=6, lam=1.0, unroll_imagination=True),
 }
 

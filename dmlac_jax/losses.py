@@ -173,14 +173,22 @@ def i_step_returns(rewards: jax.Array, bootstrap_values: jax.Array, discount: fl
     return jnp.cumsum(discount_before * rewards, axis=0) + discount_through * bootstrap_values
 
 
-def lambda_weighted(returns: jax.Array, lam: float | jax.Array) -> jax.Array:
-    """``sum_i lam^i returns[i] / sum_i lam^i`` over the leading axis ``[n, ...] -> [...]``
-    (``lam = 0``: ``returns[0]``; ``lam = 1``: their mean)."""
+def lambda_weighted(returns: jax.Array, lam: float | jax.Array, truncated: bool = False) -> jax.Array:
+    """The lambda-mix of ``returns [n, ...]`` over the leading axis, ``-> [...]``.
+
+    Normalised (eq. 4.10): ``sum_i lam^i returns[i] / sum_i lam^i`` (``lam = 0``: ``returns[0]``;
+    ``lam = 1``: their mean). ``truncated``: the truncated lambda-return (Sutton and Barto 2018,
+    eq. 12.9), weights ``(1 - lam) lam^i`` for ``i < n - 1`` and the rest, ``lam^(n-1)``, on the
+    last (``lam = 0``: ``returns[0]``; ``lam = 1``: ``returns[-1]``, the longest return)."""
     n = returns.shape[0]
     # lam^i by a running product, so lam = 0 (0^0 = 1) has a finite gradient as well.
     lam = jnp.asarray(lam, returns.dtype)
     lam_powers = jnp.concatenate([jnp.ones((1,), returns.dtype), jnp.cumprod(jnp.full((n - 1,), lam))])
-    lam_weights = (lam_powers / jnp.sum(lam_powers)).reshape((n,) + (1,) * (returns.ndim - 1))
+    if truncated:
+        lam_weights = jnp.concatenate([(1.0 - lam) * lam_powers[:-1], lam_powers[-1:]])
+    else:
+        lam_weights = lam_powers / jnp.sum(lam_powers)
+    lam_weights = lam_weights.reshape((n,) + (1,) * (returns.ndim - 1))
     return jnp.sum(lam_weights * returns, axis=0)
 
 
@@ -541,15 +549,17 @@ def imagined_value_targets(
     model_step: Callable,
     bootstrap_value: Callable,
     unroll: bool = False,
+    truncated: bool = False,
 ) -> jax.Array:
     """``[B]`` targets of V: eqs. 4.9-4.10 generalised. From real ``start_obs`` imagine ``n_step``
     steps with the (current) policy and the model; the ``i``-step returns use soft rewards, the
     continuation-masked discounts ``gamma c_j`` and ``bootstrap_value(states [n, B, S]) [n, B]``
-    (the target V of ``s~_1..s~_n``); their lambda-return (:func:`lambda_weighted`). Constant."""
+    (the target V of ``s~_1..s~_n``); their lambda-return (:func:`lambda_weighted`, normalised or
+    ``truncated``). Constant."""
     rollout = imagine_batch(start_obs, n_step, key, policy_sample=policy_sample, model_step=model_step,
                             unroll=unroll)
     returns = soft_i_step_returns(rollout, bootstrap_value(rollout["states"][1:]), alpha, discount)
-    return sg(lambda_weighted(returns, lam))
+    return sg(lambda_weighted(returns, lam, truncated))
 
 
 def imagined_q_targets(
@@ -566,12 +576,14 @@ def imagined_q_targets(
     model_step: Callable,
     bootstrap_q: Callable,
     unroll: bool = False,
+    truncated: bool = False,
 ) -> jax.Array:
     """``[B]`` targets of Q for real transitions: ``y = r + gamma (1 - terminated) G(s')`` where
-    ``G(s')`` is the lambda-return (weights ``lam^i``, ``i = 0..n-1``) of the ``i``-step soft
-    returns imagined from ``s'`` over ``n - 1`` model steps, each bootstrapped with
-    ``bootstrap_q(states, actions) - alpha log pi``. ``n_step = 1`` is SAC's target
-    ``r + gamma (1 - d) (Q'(s', a') - alpha log pi(a'|s'))``. Constant."""
+    ``G(s')`` is the lambda-return (:func:`lambda_weighted`: normalised weights ``lam^i``, or
+    ``truncated``, ``i = 0..n-1``) of the ``i``-step soft returns imagined from ``s'`` over
+    ``n - 1`` model steps, each bootstrapped with ``bootstrap_q(states, actions) - alpha log pi``.
+    ``n_step = 1`` is SAC's target ``r + gamma (1 - d) (Q'(s', a') - alpha log pi(a'|s'))``;
+    ``truncated`` with ``lam = 1`` is the ``n``-step return. Constant."""
     chex.assert_rank([reward, next_obs, terminated], [1, 2, 1])
     rollout = imagine_batch(next_obs, n_step - 1, key, policy_sample=policy_sample, model_step=model_step,
                             unroll=unroll)
@@ -580,7 +592,7 @@ def imagined_q_targets(
         later = soft_i_step_returns(rollout, soft_q[1:], alpha, discount)
         soft_q = jnp.concatenate([soft_q[:1], later])
     not_done = 1.0 - terminated.astype(reward.dtype)
-    return sg(reward + discount * not_done * lambda_weighted(soft_q, lam))
+    return sg(reward + discount * not_done * lambda_weighted(soft_q, lam, truncated))
 
 
 def ensemble_regression_loss(

@@ -67,3 +67,14 @@ def lambda_return_brute_force(rewards, values, gamma, lam):
         return float(np.mean(i_step))
     norm = (1 - lam) / (1 - lam ** n)
     return float(norm * sum(lam ** (i - 1) * i_step[i - 1] for i in range(1, n + 1)))
+
+
+def truncated_lambda_return_recursive(rewards, values, gamma, lam):
+    """The truncated lambda-return ``G_0`` by its backward recursion (Sutton and Barto 2018, ch. 12;
+    ``rewards[i] = r_{i+1}``, ``values[i] = V(s_{i+1})``): ``G_{n-1} = r_n + gamma V(s_n)`` and
+    ``G_i = r_{i+1} + gamma ((1 - lam) V(s_{i+1}) + lam G_{i+1})``."""
+    n = len(rewards)
+    g = rewards[n - 1] + gamma * values[n - 1]
+    for i in range(n - 2, -1, -1):
+        g = rewards[i] + gamma * ((1 - lam) * values[i] + lam * g)
+    return float(g)

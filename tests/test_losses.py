@@ -142,6 +142,23 @@ def test_lambda_return_brute_force(n, gamma, lam):
     np.testing.assert_allclose(float(got), ref.lambda_return_brute_force(r, v, gamma, lam), rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("n, gamma, lam", LAMBDA_CASES)
+def test_truncated_lambda_weights_equal_the_backward_recursion(n, gamma, lam):
+    """``lambda_weighted(..., truncated=True)`` of the i-step returns equals the truncated
+    lambda-return computed by its recursion; at lam = 1 it is the n-step return."""
+    rng = np.random.default_rng(n * 100 + int(lam * 10) + 1)
+    r = rng.normal(size=(n,))
+    v = rng.normal(size=(n,))
+    returns = losses.i_step_returns(jnp.asarray(r, jnp.float32), jnp.asarray(v, jnp.float32), gamma)
+    got = losses.lambda_weighted(returns, lam, truncated=True)
+    assert got.shape == ()
+    np.testing.assert_allclose(float(got), ref.truncated_lambda_return_recursive(r, v, gamma, lam),
+                               rtol=1e-5, atol=1e-5)
+    if lam == 1.0:
+        n_step = sum(gamma ** k * r[k] for k in range(n)) + gamma ** n * v[-1]
+        np.testing.assert_allclose(float(got), n_step, rtol=1e-5, atol=1e-5)
+
+
 def test_lambda_return_special_cases_by_hand():
     r = jnp.array([1.0, 2.0, 3.0])
     v = jnp.array([10.0, 20.0, 30.0])

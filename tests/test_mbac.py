@@ -293,6 +293,9 @@ def test_continuation_mask_zeroes_everything_after_an_imagined_termination():
     r0, r1 = -(0.25) - 0.025, -1.0 - 0.1
     returns = [r0 + 0.9 * 7.0, r0 + 0.9 * r1, r0 + 0.9 * r1]  # after termination: nothing more
     np.testing.assert_allclose(targets, np.mean(returns), rtol=1e-6)
+    targets = losses.imagined_value_targets(s0, 3, 1.0, 0.0, 0.9, jax.random.PRNGKey(0), truncated=True,
+                                            bootstrap_value=lambda s: 7.0 + 0 * s[..., 0], **common)
+    np.testing.assert_allclose(targets, returns[-1], rtol=1e-6)  # truncated, lam = 1: the 3-step return
 
 
 def test_q_targets_by_hand_and_one_step_is_the_sac_target():
@@ -318,6 +321,12 @@ def test_q_targets_by_hand_and_one_step_is_the_sac_target():
     g1 = (-s ** 2 - 0.1 * a ** 2 - alpha * log_p) + gamma * (s_1 + 2 * (-0.5 * s_1) - alpha * log_p)
     expected = np.array([1.0, -1.0]) + gamma * np.array([1.0, 0.0]) * (g0 + 0.5 * g1) / 1.5
     np.testing.assert_allclose(y2, expected, rtol=1e-5)
+    # Truncated weights: G = 0.5 G0 + 0.5 G1 at lam = 0.5, and the 2-step return G1 at lam = 1.
+    for lam, g in ((0.5, 0.5 * g0 + 0.5 * g1), (1.0, g1)):
+        y_trunc = losses.imagined_q_targets(r, s1, term, 2, lam, alpha, gamma, jax.random.PRNGKey(0),
+                                            policy_sample=policy, model_step=model_step, bootstrap_q=q,
+                                            truncated=True)
+        np.testing.assert_allclose(y_trunc, np.array([1.0, -1.0]) + gamma * np.array([1.0, 0.0]) * g, rtol=1e-5)
     # An imagined termination on the first model step (continuation 0) leaves only r~_0 in G1.
     ending = lambda o, a, k: (*model_step(o, a, k)[:2], jnp.zeros(o.shape[:-1]))  # noqa: E731
     y_end = losses.imagined_q_targets(r, s1, term, 2, 0.5, alpha, gamma, jax.random.PRNGKey(0),
@@ -329,7 +338,8 @@ def test_q_targets_by_hand_and_one_step_is_the_sac_target():
 
 def test_bad_settings_name_the_field():
     for field, value in (("ensemble_size", 0), ("horizon", 0), ("model_kind", "flow"), ("value_kind", "a"),
-                         ("actor_lambda", 2.0), ("grad_clip", 0.0), ("reset_every", 0), ("matmul_precision", "x")):
+                         ("actor_lambda", 2.0), ("grad_clip", 0.0), ("reset_every", 0), ("matmul_precision", "x"),
+                         ("lambda_weights", "mean")):
         with pytest.raises(ValueError, match=f"Config.{field}="):
             Config(algo="mbac", **{field: value})
     with pytest.raises(ValueError, match="Config.replay="):
@@ -340,6 +350,8 @@ def test_bad_settings_name_the_field():
         Config(algo="mbac", policy_kind="deterministic", target_entropy=-1.0)
     with pytest.raises(ValueError, match="Config.reset_every="):
         Config(algo="sac", reset_every=10)
+    with pytest.raises(ValueError, match="Config.lambda_weights='truncated': applies to algo='mbac' only"):
+        Config(algo="sac", lambda_weights="truncated")
     assert Config(algo="mbac").effective_replay == "uniform" and Config().effective_replay == "prioritized"
 
 
@@ -386,7 +398,8 @@ def _fill(agent, n=64, seed=0, reward=None):
                                                     model_kind="deterministic", model_member="mean",
                                                     termination="none", actor_lambda=0.7, grad_clip=1.0),
                                        dict(disagreement_bonus=0.5), dict(model_dropout=0.01),
-                                       dict(model_updates=2), dict(normalize_actor_critic=True)])
+                                       dict(model_updates=2), dict(normalize_actor_critic=True),
+                                       dict(lambda_weights="truncated", lam=1.0)])
 def test_update_changes_every_learner_and_is_finite(overrides):
     agent = make_agent(Config(**{**TINY, **overrides}), 3, [-2.0], [2.0])
     state, replay = _fill(agent)

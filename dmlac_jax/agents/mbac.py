@@ -302,12 +302,14 @@ class MBAC(AgentBase):
             targets = losses.imagined_q_targets(
                 b.reward, b.next_obs, b.terminated, c.n_step, c.lam, alpha, c.discount, k_target,
                 policy_sample=current_policy, model_step=model_step, unroll=c.unroll_imagination,
-                bootstrap_q=lambda s, a: self.pair_value(target_critic(s, a), k_pair))
+                bootstrap_q=lambda s, a: self.pair_value(target_critic(s, a), k_pair),
+                truncated=c.lambda_weights == "truncated")
         else:
             targets = losses.imagined_value_targets(
                 b.obs, c.n_step, c.lam, alpha, c.discount, k_target, policy_sample=current_policy,
                 model_step=model_step, unroll=c.unroll_imagination,
-                bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair))
+                bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair),
+                truncated=c.lambda_weights == "truncated")
         (critic_loss, _), grads = jax.value_and_grad(losses.ensemble_regression_loss, has_aux=True)(
             state.critic.params, lambda p: self.critic_values(p, model.normalizer, b.obs, b.action), targets)
         critic = gradient_step(state.critic, clip_members(grads, c.grad_clip), opts["critic"])
