@@ -762,3 +762,20 @@ def test_normalized_actor_critic_inputs_are_the_states_standardised_by_the_seen_
     with pytest.raises(ValueError, match="Config.normalize_actor_critic=True: applies to algo='mbac' only"):
         Config(algo="sac", normalize_actor_critic=True)
     assert Config().normalize_actor_critic is False
+
+
+def test_truncated_lambda_weights_reach_the_critics_update():
+    """The agent's update passes ``lambda_weights`` on to the critics' targets: at lam = 1 the
+    truncated weights (the longest return) and the normalised ones (the mean of the returns) give
+    other critics and so another policy, and the same model."""
+    def updated(weights):
+        agent = make_agent(Config(**{**TINY, "n_step": 3, "lam": 1.0, "lambda_weights": weights}), 3, [-2.0], [2.0])
+        state, replay = _fill(agent)
+        return jax.jit(agent.update_once)(state, replay, jax.random.PRNGKey(2))[0]
+
+    new, plain = updated("truncated"), updated("normalized")
+    for name in ("policy", "critic"):
+        leaves = zip(jax.tree.leaves(getattr(new, name).params), jax.tree.leaves(getattr(plain, name).params))
+        assert any(not np.array_equal(a, b) for a, b in leaves), name
+    for a, b in zip(jax.tree.leaves(new.model), jax.tree.leaves(plain.model)):
+        np.testing.assert_array_equal(a, b)
