@@ -298,18 +298,19 @@ class MBAC(AgentBase):
             b = b._replace(reward=b.reward + bonus)
         if c.critic_imagined_fraction:
             b = self.with_imagined_rows(b, starts, model_step, current_policy, jax.random.fold_in(key, 8))
+        truncated = c.lambda_weights == "truncated"
         if c.value_kind == "q":
             targets = losses.imagined_q_targets(
                 b.reward, b.next_obs, b.terminated, c.n_step, c.lam, alpha, c.discount, k_target,
                 policy_sample=current_policy, model_step=model_step, unroll=c.unroll_imagination,
                 bootstrap_q=lambda s, a: self.pair_value(target_critic(s, a), k_pair),
-                truncated=c.lambda_weights == "truncated")
+                truncated=truncated)
         else:
             targets = losses.imagined_value_targets(
                 b.obs, c.n_step, c.lam, alpha, c.discount, k_target, policy_sample=current_policy,
                 model_step=model_step, unroll=c.unroll_imagination,
                 bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair),
-                truncated=c.lambda_weights == "truncated")
+                truncated=truncated)
         (critic_loss, _), grads = jax.value_and_grad(losses.ensemble_regression_loss, has_aux=True)(
             state.critic.params, lambda p: self.critic_values(p, model.normalizer, b.obs, b.action), targets)
         critic = gradient_step(state.critic, clip_members(grads, c.grad_clip), opts["critic"])
