@@ -835,6 +835,33 @@ def test_under_force_a_group_another_process_finished_meanwhile_is_not_redone(tm
         assert json.load(f) == {"finished": "by the other process"}
 
 
+def test_halfcheetah_gait_keeps_the_rows_of_groups_it_cannot_replay(tmp_path, capsys):
+    gait = _load("halfcheetah_gait")
+    task = tmp_path / "halfcheetah-v5"
+    os.makedirs(task / "mbac" / "seeds-100-100")  # finished elsewhere: evals.json, no checkpoint
+    with open(task / "mbac" / "seeds-100-100" / "evals.json", "w") as f:
+        json.dump({}, f)
+    os.makedirs(task / "mbac" / "seeds-101-101")  # never trained here, no earlier rows either
+    out = tmp_path / "gait.json"
+    earlier = {"mbac/seeds-100-100": [{"seed": 100, "pitch": 0.9}], "sac/seeds-100-100": [{"seed": 100}]}
+    with open(out, "w") as f:
+        json.dump({"command": "earlier", "tilt": 0.5, "episodes": 10, "groups": earlier}, f)
+    assert gait.main(["--task-dir", str(task), "--algos", "mbac", "--episodes", "10", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"seeds-100-100: not finished here (no evals.json or checkpoint), skipped, its rows kept from {out}" in printed
+    assert "seeds-101-101: not finished here (no evals.json or checkpoint), skipped\n" in printed
+    with open(out) as f:
+        written = json.load(f)
+    assert written["groups"] == earlier and written["episodes"] == 10
+    # Rows measured with other settings are not mixed in: the file is left as it is.
+    with pytest.raises(SystemExit, match="holds rows measured with --episodes 10, not 3"):
+        gait.main(["--task-dir", str(task), "--algos", "mbac", "--episodes", "3", "--json", str(out)])
+    with pytest.raises(SystemExit, match="holds rows measured with --tilt 0.5, not 0.3"):
+        gait.main(["--task-dir", str(task), "--algos", "mbac", "--episodes", "10", "--tilt", "0.3", "--json", str(out)])
+    with open(out) as f:
+        assert json.load(f) == written
+
+
 def test_halfcheetah_gait_reads_the_torsos_pitch_and_speed_the_env_reports():
     gait = _load("halfcheetah_gait")
     by_hand = gait.gait_summary(np.array([[1.0, 2.0], [3.0, 6.0]]), np.array([[0.1, -0.7], [0.6, 0.0]]),

@@ -15,7 +15,9 @@ deterministic policy plays the first ``--episodes`` episodes of its final evalua
 rounding that MuJoCo's dynamics grow over an episode, the evaluation batching its episodes). Per seed it prints the mean return, the mean pitch of the torso (``qpos[2]``, radians,
 positive nose down), the share of steps tilted by more than ``--tilt`` radians either way, and
 the mean forward speed (``x_velocity``). Checkpoints stay out of git, so this reads the groups
-trained on this machine.
+trained on this machine. With ``--json OUT`` the groups measured replace their rows in ``OUT``
+and the rows it already holds for other groups are kept (it must have been written with the same
+``--episodes`` and ``--tilt``), so a file measured on another machine is extended, not overwritten.
 """
 
 from __future__ import annotations
@@ -98,6 +100,20 @@ def group_gaits(run_dir: str, episodes: int, tilt: float) -> list[dict]:
     return rows
 
 
+def earlier_rows(path: str, episodes: int, tilt: float) -> dict:
+    """The ``groups`` of an earlier ``--json`` output at ``path`` ({} if there is none), refused
+    (``SystemExit`` naming the setting) when it was measured with other ``episodes`` or ``tilt``."""
+    if not os.path.exists(path):
+        return {}
+    with open(path) as f:
+        earlier = json.load(f)
+    for name, value in (("episodes", episodes), ("tilt", tilt)):
+        if earlier.get(name) != value:
+            raise SystemExit(f"{path} holds rows measured with --{name} {earlier.get(name)}, not {value}: "
+                             "pass the same setting or another --json path")
+    return earlier.get("groups", {})
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task-dir", default=os.path.join(os.path.dirname(os.path.dirname(_HERE)),
@@ -110,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1:
         p.error(f"--episodes must be a positive integer, got {args.episodes}")
     out = {"command": " ".join(["python", "benchmarks/standard/halfcheetah_gait.py", *(argv or sys.argv[1:])]),
-           "tilt": args.tilt, "episodes": args.episodes, "groups": {}}
+           "tilt": args.tilt, "episodes": args.episodes,
+           "groups": earlier_rows(args.json, args.episodes, args.tilt) if args.json else {}}
     print(f"{'algo':6s} {'seed':>5s} {'return':>8s} {'stored':>8s} {'pitch':>7s} {'tilted':>7s} {'speed':>6s}")
     for algo in args.algos.split(","):
         algo_dir = os.path.join(args.task_dir, algo)
@@ -120,13 +137,15 @@ def main(argv: list[str] | None = None) -> int:
             run_dir = os.path.join(algo_dir, group)
             if not (os.path.exists(os.path.join(run_dir, "evals.json"))
                     and os.path.isdir(os.path.join(run_dir, "checkpoint"))):
-                print(f"{run_dir}: not finished here (no evals.json or checkpoint), skipped")
+                kept = f", its rows kept from {args.json}" if f"{algo}/{group}" in out["groups"] else ""
+                print(f"{run_dir}: not finished here (no evals.json or checkpoint), skipped{kept}")
                 continue
             rows = group_gaits(run_dir, args.episodes, args.tilt)
             out["groups"][f"{algo}/{group}"] = rows
             for r in rows:
                 print(f"{algo:6s} {r['seed']:5d} {r['return']:8.0f} {r['stored']:8.0f} {r['pitch']:7.2f} {r['tilted']:7.2f} {r['speed']:6.2f}")
     if args.json:
+        out["groups"] = dict(sorted(out["groups"].items()))
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
     return 0
