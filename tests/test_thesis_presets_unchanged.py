@@ -11,9 +11,16 @@ parameters between SSE and AVX2 code on one CPU). So on x86 each run goes in a f
 XLA's code limited to SSE4.2 (``--xla_cpu_max_isa``, no fused multiply-adds), which every x86-64
 CPU in use has; the tolerance absorbs what remains (the matrix-product library's own kernels).
 The runs stop after 60 updates because longer ones amplify even that through the replay's draws.
+What remains still differs between CPUs: the matrix-product kernels choose their blocking, and so
+the order of their sums, from the CPU's cache sizes, and a prioritized replay's draw can turn that
+rounding into another path (seed 0 of the 3-step Pendulum run ends 2% apart in its parameters on an
+AVX-512 EPYC against the CPU that first wrote the file, the code unchanged). So each run stores the
+fingerprints of the CPUs it has been computed on, and a run passes when it matches one of them.
 
 Regenerate the file only for an intended change of the presets' numbers:
-``python tests/test_thesis_presets_unchanged.py --write``."""
+``python tests/test_thesis_presets_unchanged.py --write``. On a CPU whose fingerprints are not yet
+stored, with the code unchanged since the file last passed, ``--add-this-cpu`` appends this CPU's
+fingerprint to each run that matches none."""
 
 import json
 import os
@@ -87,21 +94,57 @@ def test_the_pinned_isa_has_no_fused_multiply_add():
     assert fused < 4096  # the inputs tell the two roundings apart
 
 
+def mismatch(got: dict, expected: dict) -> str | None:
+    """Why ``got`` differs from the stored fingerprint ``expected`` (None when it matches)."""
+    if got["episodes"] != expected["episodes"]:
+        return f"episodes {got['episodes']} != {expected['episodes']}"
+    for key, rtol in (("warmup_rewards_sum", 1e-6), ("cumulative_reward", 1e-5), ("abs_param_sum", 1e-5)):
+        if not np.allclose(got[key], expected[key], rtol=rtol, atol=0.0):
+            return f"{key} {got[key]} != {expected[key]} (rtol {rtol})"
+    return None
+
+
+def this_cpu() -> str:
+    """The CPU's model name and the machine, to label a stored fingerprint."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
+    except OSError:
+        model = ""
+    return f"{model or platform.processor() or 'unknown CPU'} ({platform.machine()})"
+
+
+def test_a_fingerprint_matches_only_within_the_tolerances():
+    stored = {"episodes": [0], "warmup_rewards_sum": [-2.0], "cumulative_reward": [-3.0], "abs_param_sum": [1e4]}
+    assert mismatch(dict(stored), stored) is None
+    assert mismatch({**stored, "abs_param_sum": [1e4 * (1 + 5e-6)]}, stored) is None
+    assert "abs_param_sum" in mismatch({**stored, "abs_param_sum": [1e4 * (1 + 2e-5)]}, stored)
+    assert "episodes" in mismatch({**stored, "episodes": [1]}, stored)
+    assert "warmup_rewards_sum" in mismatch({**stored, "warmup_rewards_sum": [-2.0 * (1 + 2e-6)]}, stored)
+
+
 @pytest.mark.parametrize("name", sorted(RUNS))
 def test_thesis_preset_gives_the_stored_numbers(name):
     with open(DATA) as f:
-        expected = json.load(f)[name]
+        stored = json.load(f)[name]
     got = pinned_fingerprint(name)
-    assert got["episodes"] == expected["episodes"]
-    np.testing.assert_allclose(got["warmup_rewards_sum"], expected["warmup_rewards_sum"], rtol=1e-6)
-    np.testing.assert_allclose(got["cumulative_reward"], expected["cumulative_reward"], rtol=1e-5)
-    np.testing.assert_allclose(got["abs_param_sum"], expected["abs_param_sum"], rtol=1e-5)
+    why = [mismatch(got, expected) for expected in stored]
+    assert None in why, f"{name} matches none of the stored CPUs' fingerprints:\n" + "\n".join(
+        f"  {expected.get('cpu', '?')}: {w}" for expected, w in zip(stored, why))
 
 
 if __name__ == "__main__" and "--fingerprint" in sys.argv:
     print(json.dumps(fingerprint(sys.argv[sys.argv.index("--fingerprint") + 1])))
-elif __name__ == "__main__" and "--write" in sys.argv:
-    values = {name: pinned_fingerprint(name) for name in sorted(RUNS)}
+elif __name__ == "__main__" and ("--write" in sys.argv or "--add-this-cpu" in sys.argv):
+    if "--write" in sys.argv:
+        values = {}
+    else:
+        with open(DATA) as f:
+            values = json.load(f)
+    for name in sorted(RUNS):
+        got = {"cpu": this_cpu(), **pinned_fingerprint(name)}
+        if all(mismatch(got, expected) is not None for expected in values.get(name, [])):
+            values.setdefault(name, []).append(got)
     with open(DATA, "w") as f:
         json.dump(values, f, indent=1)
     print(json.dumps(values, indent=1))
