@@ -9,13 +9,15 @@ The figures depend on the CPU's vector unit: where the CPU has fused multiply-ad
 a rounding difference into another path (seed 1 of the 3-step Pendulum run ends 4% apart in its
 parameters between SSE and AVX2 code on one CPU). So on x86 each run goes in a fresh process with
 XLA's code limited to SSE4.2 (``--xla_cpu_max_isa``, no fused multiply-adds), which every x86-64
-CPU in use has; the tolerance absorbs what remains (the matrix-product library's own kernels).
+CPU in use has; the tolerance absorbs what remains on one CPU.
 The runs stop after 60 updates because longer ones amplify even that through the replay's draws.
-What remains still differs between CPUs: the matrix-product kernels choose their blocking, and so
-the order of their sums, from the CPU's cache sizes, and a prioritized replay's draw can turn that
-rounding into another path (seed 0 of the 3-step Pendulum run ends 2% apart in its parameters on an
-AVX-512 EPYC against the CPU that first wrote the file, the code unchanged). So each run stores the
-fingerprints of the CPUs it has been computed on, and a run passes when it matches one of them.
+The pinned ISA still does not make the runs the same on every CPU: on an AVX-512 AMD EPYC, the code
+unchanged, seed 0 of the 3-step Pendulum run ends 2% apart in its parameters from the CPU that
+first wrote the file, and the MountainCar run 0.05%, the same with XLA's XNNPACK, oneDNN, fusion
+emitters or 128-bit vectors switched off (a rounding that a prioritized replay's draw turns into
+another path; the matrix-product library, which sizes its blocks by the CPU's caches, is the
+likely source). So each run stores the fingerprints of the CPUs it has been computed on, and a
+run passes when it matches one of them.
 
 Regenerate the file only for an intended change of the presets' numbers:
 ``python tests/test_thesis_presets_unchanged.py --write``. On a CPU whose fingerprints are not yet
