@@ -13,10 +13,11 @@ CPU in use has; the tolerance absorbs what remains on one CPU.
 The runs stop after 60 updates because longer ones amplify even that through the replay's draws.
 The pinned ISA still does not make the runs the same on every CPU: on an AVX-512 AMD EPYC, the code
 unchanged, seed 0 of the 3-step Pendulum run ends 2% apart in its parameters from the CPU that
-first wrote the file, and the MountainCar run 0.05%, the same with XLA's XNNPACK, oneDNN, fusion
-emitters or 128-bit vectors switched off (a rounding that a prioritized replay's draw turns into
-another path; the matrix-product library, which sizes its blocks by the CPU's caches, is the
-likely source). So each run stores the fingerprints of the CPUs it has been computed on, and a
+first wrote the file, and the MountainCar run 0.05% (a rounding that a replay draw or an Adam
+step turns into another path). The MountainCar figure stays within 1e-8 (relative) of that with XLA's
+XNNPACK, oneDNN, fusion emitters, fast math or 128-bit vectors switched off, and on 1 or 2
+cores; the matrix-product library, which sizes its blocks by the CPU's caches, is the likely
+source. So each run stores the fingerprints of the CPUs it has been computed on, and a
 run passes when it matches one of them.
 
 Regenerate the file only for an intended change of the presets' numbers:
