@@ -521,6 +521,46 @@ def test_ablations_compare_a_variant_with_the_preset_on_its_seeds_and_the_contro
         ablations.load_rows("pendulum-v1", ["u10"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard2"))
 
 
+def test_ablations_take_the_presets_row_over_its_own_seeds_when_asked(tmp_path):
+    """``preset_seeds``: a two-seed variant against five of the preset's ten seeds; the IQMs as
+    scipy's trimmed means, P(variant > preset) by hand over the 2 x 5 pairs, the final table with
+    each row in its seeds' columns; the controller and a moved shared seed are refused."""
+    rng = np.random.default_rng(2)
+    preset = rng.normal([3000, 3500], 600, size=(10, 2))
+    variant = rng.normal([3200, 3600], 600, size=(2, 2))
+    _fake_group(tmp_path / "standard", "mbac", list(range(100, 110)), preset.tolist())
+    _fake_group(tmp_path / "abl" / "probe", "mbac", [100, 101], variant.tolist(), eval_seed_offset=0)
+    rows = ablations.load_rows("pendulum-v1", ["probe"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"),
+                               preset_seeds=[104, 100, 101, 102, 103])
+    assert rows["preset"]["seeds"] == [100, 101, 102, 103, 104] and rows["probe"]["seeds"] == [100, 101]
+    out = ablations.compare(rows, reps=100, ceiling=None, task="pendulum-v1")
+    assert out["seeds"] == [100, 101] and out["preset_seeds"] == [100, 101, 102, 103, 104]
+    np.testing.assert_allclose(out["rows"]["preset"]["iqm"], stats.trim_mean(preset[:5], 0.25, axis=0), rtol=1e-9)
+    np.testing.assert_allclose(out["rows"]["probe"]["iqm"], stats.trim_mean(variant, 0.25, axis=0), rtol=1e-9)
+    for k in range(2):
+        by_hand = np.mean(variant[:, k, None] > preset[None, :5, k])
+        assert out["rows"]["probe"]["probability_of_improvement_over_preset"][k][0] == pytest.approx(by_hand)
+    assert out["rows"]["preset"]["seeds"] == [100, 101, 102, 103, 104] and "seeds" not in out["rows"]["probe"]
+    table = ablations.markdown(out)
+    final = [f"{v:.0f}" for v in preset[:5, -1]]
+    assert "| variant | seed 100 | seed 101 | seed 102 | seed 103 | seed 104 |" in table
+    assert "| preset | " + " | ".join(final) + " |" in table
+    assert f"| probe | {variant[0, -1]:.0f} | {variant[1, -1]:.0f} |  |  |  |" in table
+    assert "seeds not in both met other evaluation episodes" in table
+    with pytest.raises(SystemExit, match="--ceiling needs the preset on the variants' own seeds"):
+        ablations.compare(rows, reps=10, ceiling={"evaluations": {}}, task="pendulum-v1")
+    with pytest.raises(SystemExit, match=r"the preset run lacks the training seeds \[120\]"):
+        ablations.load_rows("pendulum-v1", ["probe"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"),
+                            preset_seeds=[100, 120])
+    _fake_group(tmp_path / "abl" / "moved", "mbac", [100, 101], variant.tolist(), eval_seed_offset=3)
+    with pytest.raises(SystemExit, match=r"seeds \[100, 101\] hold other places"):
+        ablations.load_rows("pendulum-v1", ["moved"], "mbac", str(tmp_path / "abl"), str(tmp_path / "standard"),
+                            preset_seeds=list(range(100, 105)))
+    assert ablations.seed_list("100,101,", "--preset-seeds") == [100, 101] and ablations.seed_list(None, "x") is None
+    with pytest.raises(SystemExit, match="--preset-seeds must be comma-separated integers"):
+        ablations.seed_list("100;101", "--preset-seeds")
+
+
 def test_the_optimal_controller_swings_up_from_rest_and_scores_its_dp_value():
     """From hanging at rest (theta = pi) the DP controller swings up and holds the pendulum upright
     in the real env, and its return is the DP's value there (coarse grid, a few per cent)."""

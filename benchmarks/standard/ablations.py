@@ -5,7 +5,8 @@ Usage::
 
     python benchmarks/standard/ablations.py pendulum-v1 --variants pendulum-v1-u10,pendulum-v1-h1 \
         [--algo mbac] [--seeds 100,101] [--ablations docs/ablations] [--baseline docs/standard] \
-        [--ceiling docs/standard/pendulum-v1/optimal.json] [--reps 2000] [--json out.json]
+        [--ceiling docs/standard/pendulum-v1/optimal.json] [--preset-seeds 100,101,102,103,104] \
+        [--reps 2000] [--json out.json]
 
 A variant is a directory ``<ablations>/<variant>/<task>/<algo>/seeds-*/evals.json`` written by
 ``run.py --out-root`` (each ``evals.json`` holds its group's configuration and command). The
@@ -20,6 +21,13 @@ it says how the curves compare, it is no verdict), the probability that the vari
 the preset per evaluation, and the wall time and updates/s of its groups. With ``--ceiling``
 (``pendulum_optimal.py``'s output), the near-optimal controller's IQM over the same episode sets
 and each row's mean gap to it from 3,000 steps on. Prints Markdown tables and writes ``--json``.
+
+With ``--preset-seeds`` the preset's row is taken over those of its seeds instead of the
+variants' (say, all five of a task where a variant ran two): the seeds the two share still hold
+the same places, the others met other evaluation episodes, so this suits a task whose returns
+depend little on the evaluation's start states (HalfCheetah), and it keeps a probe on two seeds
+from being measured against the preset's two best or worst. It cannot be combined with
+``--ceiling``, whose episode sets are the variants'.
 """
 
 from __future__ import annotations
@@ -41,9 +49,10 @@ PRESET = "preset"
 
 
 def load_rows(task: str, variants: list[str], algo: str, ablations: str, baseline: str,
-              seeds: list[int] | None = None) -> dict[str, dict]:
+              seeds: list[int] | None = None, preset_seeds: list[int] | None = None) -> dict[str, dict]:
     """``{PRESET: run, variant: run, ...}``, every run a ``report.load_task`` entry on the seeds
-    the variants ran (all the same; or only ``seeds``), the preset's cut down to them."""
+    the variants ran (all the same; or only ``seeds``), the preset's cut down to them (or to
+    ``preset_seeds``)."""
     report = sibling("report")
     rows = {}
     for name in variants:
@@ -65,13 +74,13 @@ def load_rows(task: str, variants: list[str], algo: str, ablations: str, baselin
         raise SystemExit(f"{os.path.join(baseline, task)} holds no {algo!r} run to compare with")
     if preset["step"][:len(steps)] != steps:
         raise SystemExit(f"the variants evaluated at steps {steps}, the preset at {preset['step']}")
-    preset = report.only_seeds(preset, seeds, "the preset run")
+    preset = report.only_seeds(preset, seeds if preset_seeds is None else sorted(preset_seeds), "the preset run")
     # a shorter variant meets the preset's curve up to its own last step
     preset = {**preset, "step": steps, "returns": preset["returns"][:, :len(steps)], "budget": preset["step"][-1]}
     places = report.seed_places(preset)
     for name, run in rows.items():
         theirs = report.seed_places(run)
-        moved = [s for s in seeds if theirs[s] != places[s]]
+        moved = [s for s in seeds if s in places and theirs[s] != places[s]]
         if moved:
             raise SystemExit(f"{name}: seeds {moved} hold other places in their groups than in the "
                              f"preset's, so they met other evaluation episodes")
@@ -93,9 +102,15 @@ def compare(rows: dict[str, dict], reps: int, ceiling: dict | None, task: str, s
     report = sibling("report")
     stats = report.statistics(rows, reps, seed)
     steps = rows[PRESET]["step"]
-    out = {"step": steps, "seeds": rows[PRESET]["seeds"], "rows": {}}
+    seeds = next(r["seeds"] for name, r in rows.items() if name != PRESET)
+    out = {"step": steps, "seeds": seeds, "rows": {}}
+    if rows[PRESET]["seeds"] != seeds:
+        if ceiling is not None:
+            raise SystemExit("--ceiling needs the preset on the variants' own seeds (its episode sets are "
+                             "theirs); leave out --preset-seeds")
+        out["preset_seeds"] = rows[PRESET]["seeds"]
     np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
-    places = [report.seed_places(rows[PRESET])[s] for s in rows[PRESET]["seeds"]]
+    places = [report.seed_places(rows[PRESET])[s] for s in seeds]
     cap = ceiling_rows(ceiling, places, steps) if ceiling else None
     late = np.asarray(steps) >= 3000
     for name, run in rows.items():
@@ -106,6 +121,8 @@ def compare(rows: dict[str, dict], reps: int, ceiling: dict | None, task: str, s
         if task in report.TARGETS:
             row["target_met"], row["target"] = report.TARGETS[task][1](steps, run["returns"], np.asarray(row["iqm"]))
         row["final_per_seed"] = run["returns"][:, -1].tolist()
+        if run["seeds"] != seeds:
+            row["seeds"] = run["seeds"]
         if name != PRESET:
             row["probability_of_improvement_over_preset"] = report.probability_of_improvement(
                 run["returns"], rows[PRESET]["returns"], reps)
@@ -147,18 +164,32 @@ def markdown(summary: dict) -> str:
               "| variant | " + " | ".join(f"{s:,}" for s in steps) + " |", "|" + "---|" * (len(steps) + 1)]
     for name, per_k in poi:
         lines.append(f"| {name} | " + " | ".join(f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in per_k) + " |")
-    seeds = summary["seeds"]
+    seeds = sorted({s for r in summary["rows"].values() for s in r.get("seeds", summary["seeds"])})
+    if "preset_seeds" in summary:
+        lines += ["", f"The preset over its seeds {summary['preset_seeds']}, the variants over "
+                  f"{summary['seeds']}; seeds not in both met other evaluation episodes."]
     lines += ["", "Final evaluation return of each seed:", "",
               "| variant | " + " | ".join(f"seed {s}" for s in seeds) + " |", "|" + "---|" * (len(seeds) + 1)]
     if "ceiling_final_per_set" in summary:
         lines.append("| controller (same episodes) | " + " | ".join(f"{v:.1f}" for v in summary["ceiling_final_per_set"]) + " |")
     for name, row in summary["rows"].items():
-        lines.append(f"| {name} | " + " | ".join(number(v, scale) for v in row["final_per_seed"]) + " |")
+        final = dict(zip(row.get("seeds", summary["seeds"]), row["final_per_seed"]))
+        lines.append(f"| {name} | " + " | ".join(number(final[s], scale) if s in final else "" for s in seeds) + " |")
     targets = [(n, r) for n, r in summary["rows"].items() if "target" in r]
     if targets:
         lines += ["", "| variant | the target's check on these seeds |", "|---|---|"]
         lines += [f"| {n} | {'met' if r['target_met'] else 'missed'}: {r['target']} |" for n, r in targets]
     return "\n".join(lines)
+
+
+def seed_list(text: str | None, flag: str) -> list[int] | None:
+    """``"100,101"`` as ``[100, 101]``; None stays None."""
+    if text is None:
+        return None
+    try:
+        return [int(x) for x in text.split(",") if x]
+    except ValueError:
+        raise SystemExit(f"{flag} must be comma-separated integers, got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,17 +201,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--baseline", default=os.path.join(_ROOT, "docs", "standard"))
     p.add_argument("--ceiling", default=None, help="pendulum_optimal.py's json: the controller beside")
     p.add_argument("--seeds", default=None, help="comma-separated training seeds to compare (default: the variants')")
+    p.add_argument("--preset-seeds", default=None,
+                   help="comma-separated training seeds of the preset's row (default: the variants'); see above")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
     if not variants:
         raise SystemExit("--variants names no directory")
-    try:
-        seeds = None if args.seeds is None else [int(x) for x in args.seeds.split(",") if x]
-    except ValueError:
-        raise SystemExit(f"--seeds must be comma-separated integers, got {args.seeds!r}") from None
-    rows = load_rows(args.task, variants, args.algo, args.ablations, args.baseline, seeds)
+    seeds, preset_seeds = (seed_list(args.seeds, "--seeds"), seed_list(args.preset_seeds, "--preset-seeds"))
+    rows = load_rows(args.task, variants, args.algo, args.ablations, args.baseline, seeds, preset_seeds)
     ceiling = None
     if args.ceiling:
         with open(args.ceiling) as f:
