@@ -176,6 +176,11 @@ class Config:
     # lam^(i-1) / sum (lam = 1: the mean of the returns); "truncated", the truncated lambda-return
     # (1 - lam) lam^(i-1), the rest lam^(n-1) on the longest (lam = 1: the n-step return).
     lambda_weights: str = "normalized"
+    # Value expansion along the imagined path (mbac, value_kind="q"; MVE's TD-k, Feinberg et al.
+    # 2018; DHMBPO's critics): the critics also regress Q at the first k imagined pairs of their
+    # targets' rollout from s', each towards its own lambda-return from there within the rollout,
+    # weighted by the probability of reaching it; k <= n_step - 1. 0: the real rows alone.
+    critic_path_states: int = 0
     # The critics' output scale: "none", or "reward": every critic's value is mu_r / (1 - gamma) +
     # sigma_r / (1 - gamma) * (its network's output), mu_r and sigma_r the running mean and std of
     # the rewards seen, so the networks' outputs stay of order one while the values grow to hundreds
@@ -551,6 +556,13 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
              "applies to acting by rollouts only (plan_horizon > 0; got 0)")
     _require(not c.plan_bounds or c.plan_candidates >= 3, "plan_bounds", c.plan_bounds,
              f"needs plan_candidates >= 3 (the policy's action, action_low and action_high; got {c.plan_candidates})")
+    k = c.critic_path_states
+    _require(is_int(k) and k >= 0, "critic_path_states", k,
+             "must be an integer >= 0 (imagined pairs of the targets' rollout the critics regress; 0: none)")
+    _require(k == 0 or c.value_kind == "q", "critic_path_states", k,
+             f"needs value_kind='q' (the pairs are state-action pairs; got {c.value_kind!r})")
+    _require(k <= max(c.n_step - 1, 0), "critic_path_states", k,
+             f"must be at most n_step - 1 = {c.n_step - 1} (the targets' rollout has that many imagined steps)")
     f = c.critic_imagined_fraction
     _require(is_num(f) and 0 <= f <= 1, "critic_imagined_fraction", f, "must be a number in [0, 1]")
     _require(f == 0 or round(f * c.batch_size) >= 1, "critic_imagined_fraction", f,
@@ -584,7 +596,7 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
 MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction",
                      "unroll_imagination", "critic_scale", "plan_horizon", "plan_candidates",
                      "plan_hold", "plan_bounds", "model_updates", "model_dropout", "normalize_actor_critic",
-                     "lambda_weights")
+                     "lambda_weights", "critic_path_states")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,

@@ -588,11 +588,68 @@ def imagined_q_targets(
     rollout = imagine_batch(next_obs, n_step - 1, key, policy_sample=policy_sample, model_step=model_step,
                             unroll=unroll)
     soft_q = bootstrap_q(rollout["states"], rollout["actions"]) - alpha * rollout["log_probs"]  # [n, B]
-    if n_step > 1:
+    return _q_target(reward, terminated, rollout, soft_q, lam, alpha, discount, truncated)
+
+
+def _q_target(reward: jax.Array, terminated: jax.Array, rollout: dict[str, jax.Array], soft_q: jax.Array,
+              lam: float | jax.Array, alpha: float | jax.Array, discount: float | jax.Array,
+              truncated: bool) -> jax.Array:
+    """``[B]``: ``reward + gamma (1 - terminated) G(s~_0)``, ``G`` the lambda-mix of the soft
+    returns of ``rollout`` (from ``s~_0``) bootstrapped by ``soft_q [n, B]`` at ``s~_0..s~_{n-1}``."""
+    if soft_q.shape[0] > 1:
         later = soft_i_step_returns(rollout, soft_q[1:], alpha, discount)
         soft_q = jnp.concatenate([soft_q[:1], later])
     not_done = 1.0 - terminated.astype(reward.dtype)
     return sg(reward + discount * not_done * lambda_weighted(soft_q, lam, truncated))
+
+
+def imagined_q_path_targets(
+    reward: jax.Array,
+    next_obs: jax.Array,
+    terminated: jax.Array,
+    n_step: int,
+    path_states: int,
+    lam: float | jax.Array,
+    alpha: float | jax.Array,
+    discount: float | jax.Array,
+    key: jax.Array,
+    *,
+    policy_sample: Callable,
+    model_step: Callable,
+    bootstrap_q: Callable,
+    unroll: bool = False,
+    truncated: bool = False,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """:func:`imagined_q_targets` (the same targets ``[B]`` of the real transitions, from the same
+    key) and targets for the first ``k = path_states`` imagined pairs ``(s~_j, a~_j)`` of the
+    same rollout from ``s' = s~_0`` (model-based value expansion's TD-k, Feinberg et al. 2018;
+    DHMBPO regresses its critics at every state of its imagined rollout):
+
+        y_j = r~_j + gamma c_j G(s~_{j+1}),   j = 0..k-1,  k <= n - 1,
+
+    ``G(s~_{j+1})`` the lambda-mix of the ``n - 1 - j`` soft returns from ``s~_{j+1}`` within the
+    rollout (its last state the 0-step one, ``Q'(s~_{n-1}, a~_{n-1}) - alpha log pi``). A pair
+    counts with the probability of reaching it, ``w_j = (1 - terminated) prod_{i<j} c_i`` (no
+    imagined state follows a real termination). Returns ``(targets [B], path)`` with ``path``'s
+    ``obs [k, B, S]``, ``action [k, B, A]``, ``target [k, B]`` and ``weight [k, B]``, all constant."""
+    chex.assert_rank([reward, next_obs, terminated], [1, 2, 1])
+    if not 1 <= path_states <= n_step - 1:
+        raise ValueError(f"path_states must be in [1, n_step - 1 = {n_step - 1}], got {path_states}")
+    rollout = imagine_batch(next_obs, n_step - 1, key, policy_sample=policy_sample, model_step=model_step,
+                            unroll=unroll)
+    soft_q = bootstrap_q(rollout["states"], rollout["actions"]) - alpha * rollout["log_probs"]  # [n, B]
+    targets = _q_target(reward, terminated, rollout, soft_q, lam, alpha, discount, truncated)
+    path_targets = []
+    for j in range(path_states):  # the suffix of the rollout from s~_{j+1}, and the pair before it
+        suffix = {name: rollout[name][j + 1:] for name in ("states", "actions", "log_probs")}
+        suffix.update(rewards=rollout["rewards"][j + 1:], continuations=rollout["continuations"][j + 1:])
+        path_targets.append(_q_target(rollout["rewards"][j], 1.0 - rollout["continuations"][j], suffix,
+                                      soft_q[j + 1:], lam, alpha, discount, truncated))
+    not_done = 1.0 - terminated.astype(reward.dtype)
+    reach = jnp.cumprod(jnp.concatenate([not_done[None], rollout["continuations"][:path_states - 1]]), axis=0)
+    path = {"obs": rollout["states"][:path_states], "action": rollout["actions"][:path_states],
+            "target": jnp.stack(path_targets), "weight": reach}
+    return targets, jax.tree.map(sg, path)
 
 
 def ensemble_regression_loss(

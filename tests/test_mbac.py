@@ -399,7 +399,7 @@ def _fill(agent, n=64, seed=0, reward=None):
                                                     termination="none", actor_lambda=0.7, grad_clip=1.0),
                                        dict(disagreement_bonus=0.5), dict(model_dropout=0.01),
                                        dict(model_updates=2), dict(normalize_actor_critic=True),
-                                       dict(lambda_weights="truncated", lam=1.0)])
+                                       dict(lambda_weights="truncated", lam=1.0), dict(critic_path_states=1)])
 def test_update_changes_every_learner_and_is_finite(overrides):
     agent = make_agent(Config(**{**TINY, **overrides}), 3, [-2.0], [2.0])
     state, replay = _fill(agent)
@@ -779,3 +779,76 @@ def test_truncated_lambda_weights_reach_the_critics_update():
         assert any(not np.array_equal(a, b) for a, b in leaves), name
     for a, b in zip(jax.tree.leaves(new.model), jax.tree.leaves(plain.model)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_path_targets_by_hand_and_the_real_rows_unchanged():
+    """``imagined_q_path_targets``: the real rows' targets are :func:`imagined_q_targets`' exactly;
+    the imagined pair ``(s~_j, a~_j)`` of the same rollout is regressed towards
+    ``r~_j + gamma c_j G(s~_{j+1})`` and weighted by the chance of reaching it."""
+    model_step, _ = _linear_world()
+    cont = lambda s: jnp.where(s[..., 0] > 0.3, 0.9, 0.6)  # noqa: E731
+    stepping = partial(model_step, cont=cont)
+    log_p = 0.3
+    policy = lambda obs, key: (-0.5 * obs, jnp.full(obs.shape[:-1], log_p))  # noqa: E731
+    q = lambda s, a: s[..., 0] + 2 * a[..., 0]  # noqa: E731
+    r, s1, term = jnp.array([1.0, -1.0]), jnp.array([[0.4], [2.0]]), jnp.array([False, True])
+    alpha, gamma, lam = 0.2, 0.9, 0.5
+    common = dict(policy_sample=policy, model_step=stepping, bootstrap_q=q)
+    for truncated in (False, True):
+        real = losses.imagined_q_targets(r, s1, term, 3, lam, alpha, gamma, jax.random.PRNGKey(0),
+                                         truncated=truncated, **common)
+        targets, path = losses.imagined_q_path_targets(r, s1, term, 3, 2, lam, alpha, gamma, jax.random.PRNGKey(0),
+                                                       truncated=truncated, **common)
+        np.testing.assert_array_equal(targets, real)
+        # By hand: s~_0 = s', a~_j = -s~_j / 2, s~_{j+1} = s~_j / 2.
+        s = [np.array([0.4, 2.0])]
+        for _ in range(2):
+            s.append(s[-1] / 2)
+        a = [-0.5 * x for x in s]
+        rew = [-x ** 2 - 0.1 * u ** 2 for x, u in zip(s, a)]
+        c = [np.where(x > 0.3, 0.9, 0.6) for x in s]
+        soft_q = [x + 2 * u - alpha * log_p for x, u in zip(s, a)]
+        soft_r = [x - alpha * log_p for x in rew]
+        g2 = soft_q[2]  # G(s~_2): its 0-step return alone
+        returns_1 = [soft_q[1], soft_r[1] + gamma * c[1] * soft_q[2]]  # from s~_1
+        weights = [0.5, 0.5] if truncated else [1 / 1.5, 0.5 / 1.5]
+        g1 = weights[0] * returns_1[0] + weights[1] * returns_1[1]
+        np.testing.assert_allclose(path["target"], [rew[0] + gamma * c[0] * g1, rew[1] + gamma * c[1] * g2],
+                                   rtol=1e-5)
+        np.testing.assert_allclose(path["weight"], [[1.0, 0.0], [c[0][0], 0.0]], rtol=1e-6)
+        np.testing.assert_allclose(path["obs"][..., 0], [s[0], s[1]], rtol=1e-6)
+        np.testing.assert_allclose(path["action"][..., 0], [a[0], a[1]], rtol=1e-6)
+    with pytest.raises(ValueError, match="path_states must be in"):
+        losses.imagined_q_path_targets(r, s1, term, 3, 3, lam, alpha, gamma, jax.random.PRNGKey(0), **common)
+
+
+def test_critic_path_states_add_weighted_imagined_rows_to_the_critics_loss():
+    """With ``critic_path_states`` the critics' step is the gradient of the weighted regression
+    over the real rows and the imagined pairs together; the model's step is unchanged."""
+    def updated(k):
+        agent = make_agent(Config(**{**TINY, "n_step": 3, "critic_path_states": k}), 3, [-2.0], [2.0])
+        state, replay = _fill(agent)
+        return agent, state, replay, jax.jit(agent.update_once)(state, replay, jax.random.PRNGKey(2))
+
+    agent, state, replay, (new, _, metrics) = updated(2)
+    _, _, _, (plain, _, plain_metrics) = updated(0)
+    for a, b in zip(jax.tree.leaves(new.model), jax.tree.leaves(plain.model)):
+        np.testing.assert_array_equal(a, b)
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(new.critic.params),
+                                                        jax.tree.leaves(plain.critic.params)))
+    # The real rows' targets are the same: the update's mean target is over them alone.
+    np.testing.assert_allclose(metrics["value_target"], plain_metrics["value_target"], rtol=1e-6)
+    # 3 x 32 rows (the real ones and 2 imagined pairs each) enter the loss: more than the 32 alone.
+    assert float(metrics["critic_loss"]) != float(plain_metrics["critic_loss"])
+
+
+def test_critic_path_states_are_validated_and_off_by_default():
+    assert Config().critic_path_states == 0
+    with pytest.raises(ValueError, match="Config.critic_path_states=6: must be at most n_step - 1 = 5"):
+        Config(algo="mbac", n_step=6, critic_path_states=6)
+    with pytest.raises(ValueError, match="Config.critic_path_states=1: needs value_kind='q'"):
+        Config(algo="mbac", n_step=2, value_kind="v", critic_path_states=1)
+    with pytest.raises(ValueError, match="Config.critic_path_states=-1: must be an integer >= 0"):
+        Config(algo="mbac", critic_path_states=-1)
+    with pytest.raises(ValueError, match="Config.critic_path_states=1: applies to algo='mbac' only"):
+        Config(algo="sac", n_step=2, critic_path_states=1)
