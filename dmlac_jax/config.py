@@ -24,6 +24,7 @@ VALUE_KINDS = ("q", "v")
 CRITIC_TARGETS = ("min", "mean")
 CRITIC_SCALES = ("none", "reward")
 LAMBDA_WEIGHTS = ("normalized", "truncated")
+MODEL_FITS = ("every_update", "every_step")
 MATMUL_PRECISIONS = ("default", "high", "highest")
 REPLAYS = ("auto", "prioritized", "uniform", "original")
 NEW_PRIORITIES = ("max", "error")
@@ -164,6 +165,11 @@ class Config:
     # draws; model_dropout, the rate of dropout on every member's hidden layers while it is fitted
     # (DHMBPO's regulariser; imagination and planning use the full networks). 1 and 0: off.
     model_updates: int = 1
+    # When the ensemble is fitted (mbac): "every_update", its model_updates steps in each of the
+    # updates_per_step updates; "every_step", once per environment step, before the updates of the
+    # policy, critics and temperature, so the update ratio scales those alone (MBPO and DHMBPO fit
+    # their models on their own schedule, apart from their policy updates per step).
+    model_fit: str = "every_update"
     model_dropout: float = 0.0
     termination: str = "learned"  # "learned": a continuation model masks imagined steps; "known": the
     # env's own rule (dmlac_jax.envs.termination.KNOWN_TERMINATIONS) does; "none": no masking
@@ -505,13 +511,13 @@ def _validate_mbac(c: Config, is_int, is_num) -> None:
              "must be a positive integer")
     _require(is_int(c.horizon) and c.horizon >= 1, "horizon", c.horizon, "must be a positive integer")
     _require(is_int(c.model_updates) and c.model_updates >= 1, "model_updates", c.model_updates,
-             "must be a positive integer (the ensemble's gradient steps per update)")
+             "must be a positive integer (the ensemble's gradient steps each time it is fitted)")
     _require(is_num(c.model_dropout) and 0 <= c.model_dropout < 1, "model_dropout", c.model_dropout,
              "must be a number in [0, 1) (the rate of dropout while the model is fitted; 0: none)")
     for name, options in (("model_kind", MODEL_KINDS), ("model_member", MODEL_MEMBERS),
                           ("termination", TERMINATIONS), ("policy_kind", POLICY_KINDS),
                           ("value_kind", VALUE_KINDS), ("critic_target", CRITIC_TARGETS),
-                          ("critic_scale", CRITIC_SCALES), ("lambda_weights", LAMBDA_WEIGHTS),
+                          ("critic_scale", CRITIC_SCALES), ("lambda_weights", LAMBDA_WEIGHTS), ("model_fit", MODEL_FITS),
                           ("matmul_precision", MATMUL_PRECISIONS)):
         _require(getattr(c, name) in options, name, getattr(c, name), f"must be one of {options}")
     _require(isinstance(c.model_hidden, tuple) and len(c.model_hidden) >= 1
@@ -596,7 +602,7 @@ _COMMON = dict(replay="prioritized", per_alpha=1.0, per_beta=0.0, per_eps=1e-6, 
 MBAC_ONLY_REFUSED = ("reset_every", "disagreement_bonus", "branch_steps", "critic_imagined_fraction",
                      "unroll_imagination", "critic_scale", "plan_horizon", "plan_candidates",
                      "plan_hold", "plan_bounds", "model_updates", "model_dropout", "normalize_actor_critic",
-                     "lambda_weights", "critic_path_states")
+                     "lambda_weights", "critic_path_states", "model_fit")
 
 PRESETS: dict[str, dict[str, Any]] = {
     "pendulum": dict(_COMMON, env="pendulum", total_steps=2_500, batch_size=256, discount=0.9, n_step=1,

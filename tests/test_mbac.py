@@ -725,6 +725,37 @@ def test_model_fitting_options_are_validated_and_mbacs_alone():
     with pytest.raises(ValueError, match="Config.model_updates=2: applies to algo='mbac' only"):
         Config(algo="dmlac", model_updates=2)
     assert (Config().model_updates, Config().model_dropout) == (1, 0.0)
+    with pytest.raises(ValueError, match="Config.model_fit='always': must be one of"):
+        Config(algo="mbac", model_fit="always")
+    with pytest.raises(ValueError, match="Config.model_fit='every_step': applies to algo='mbac' only"):
+        Config(algo="sac", model_fit="every_step")
+    assert Config().model_fit == "every_update"
+
+
+def test_fitting_the_model_every_step_fits_it_once_before_the_updates():
+    """``model_fit="every_step"`` at U = 3: the model takes one gradient step (on the first half of
+    the key) and the three updates of the policy and critics that follow leave it as it is, each
+    computing what ``update_once(fit_model=False)`` does; under the default every update fits it."""
+    cfg = {**TINY, "updates_per_step": 3}
+    agent = make_agent(Config(**{**cfg, "model_fit": "every_step"}), 3, [-2.0], [2.0])
+    state, replay = _fill(agent)
+    key = jax.random.PRNGKey(4)
+    new, _, metrics = jax.jit(agent.update)(state, replay, key)
+    k_model, k_updates = jax.random.split(key)
+    model, model_metrics = jax.jit(agent._model_update)(state.model, replay, k_model)
+    for a, b in zip(jax.tree.leaves(new.model), jax.tree.leaves(model)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(metrics["model_loss"], model_metrics["model_loss"])
+    want = state.replace(model=model)
+    once = jax.jit(partial(agent.update_once, fit_model=False))
+    for k in jax.random.split(k_updates, 3):
+        want = once(want, replay, k)[0]
+    for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(want)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    assert int(new.updates) == 3
+    default = make_agent(Config(**cfg), 3, [-2.0], [2.0])
+    fitted_thrice = jax.jit(default.update)(state, replay, key)[0].model
+    assert not np.allclose(jax.tree.leaves(fitted_thrice.params)[0], jax.tree.leaves(model.params)[0])
 
 
 def test_normalized_actor_critic_inputs_are_the_states_standardised_by_the_seen_states():

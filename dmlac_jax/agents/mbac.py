@@ -20,7 +20,8 @@ import optax
 from flax import struct
 
 from dmlac_jax import distributions, losses, planning
-from dmlac_jax.agents.common import AgentBase, NetState, adam, clip_members, gradient_step, init_net, soft_update
+from dmlac_jax.agents.common import (AgentBase, NetState, adam, clip_members, gradient_step, init_net, scan_updates,
+                                     soft_update)
 from dmlac_jax.models import ModelEnsemble, ModelState, Normalizer
 from dmlac_jax.networks import CriticEnsemble, GaussianPolicy, Policy, ValueEnsemble
 from dmlac_jax.replay import ReplayState, Transition
@@ -275,11 +276,28 @@ class MBAC(AgentBase):
         model = model.replace(params=optax.apply_updates(model.params, updates), opt_state=opt_state)
         return model, {"model_loss": loss, "model_mse": jnp.mean(mse)}
 
-    def update_once(self, state: MBACState, replay_state: ReplayState,
-                    key: chex.PRNGKey) -> tuple[MBACState, ReplayState, dict[str, jax.Array]]:
+    def update(self, state: MBACState, replay_state: ReplayState,
+               key: chex.PRNGKey) -> tuple[MBACState, ReplayState, dict[str, jax.Array]]:
+        """``updates_per_step`` (U) fused updates. With ``model_fit="every_step"`` the ensemble's
+        ``model_updates`` gradient steps run once, before the U updates of the policy, critics and
+        temperature (which then leave the model as it is), so U scales those alone."""
+        if self.config.model_fit == "every_update":
+            return super().update(state, replay_state, key)
+        k_model, k_updates = jax.random.split(key)
+        model, model_metrics = self._model_update(state.model, replay_state, k_model)
+        state, replay_state, metrics = scan_updates(partial(self.update_once, fit_model=False), state.replace(model=model),
+                                                    replay_state, k_updates, self.config.updates_per_step)
+        return state, replay_state, {**model_metrics, **metrics}
+
+    def update_once(self, state: MBACState, replay_state: ReplayState, key: chex.PRNGKey,
+                    fit_model: bool = True) -> tuple[MBACState, ReplayState, dict[str, jax.Array]]:
+        """One update (the class's docstring); ``fit_model=False`` skips step 1, the model as it is."""
         c, opts = self.config, self.optimizers
         k_model, k_draw, k_target, k_pair, k_actor, k_reset = jax.random.split(key, 6)
-        model, metrics = self._model_update(state.model, replay_state, k_model)
+        if fit_model:
+            model, metrics = self._model_update(state.model, replay_state, k_model)
+        else:
+            model, metrics = state.model, {}
         model_step = self.model_step(model)
 
         b = self.replay_buffer.sample_uniform(replay_state, k_draw, c.batch_size).batch
