@@ -47,7 +47,8 @@ class MBAC(AgentBase):
 
     1. every model member on its own minibatch (``[K, B]`` draws, ``model_updates`` times, with
        ``model_dropout`` on its hidden layers): the Gaussian NLL (or squared error) of the
-       normalised change and reward, plus the continuation's cross-entropy;
+       normalised change and reward, plus the continuation's cross-entropy (with
+       ``model_fit="every_step"`` once per environment step instead, :meth:`update`);
     2. the critics towards targets imagined with the updated model (``n_step``, ``lam``): for Q,
        ``r + gamma (1 - d) G^lam(s')``; for V, ``R~^lam(s)`` (eqs. 4.9-4.10 with soft rewards and
        continuation), each bootstrapped by the min (or mean) of a random pair of target critics;
@@ -319,7 +320,7 @@ class MBAC(AgentBase):
         if c.critic_imagined_fraction:
             b = self.with_imagined_rows(b, starts, model_step, current_policy, jax.random.fold_in(key, 8))
         truncated = c.lambda_weights == "truncated"
-        critic_obs, critic_actions, critic_targets, critic_weights = b.obs, b.action, None, None
+        critic_rows = None  # (obs, actions, targets, weights) the critics regress; None: the batch's own
         if c.value_kind == "q" and c.critic_path_states:
             targets, path = losses.imagined_q_path_targets(
                 b.reward, b.next_obs, b.terminated, c.n_step, c.critic_path_states, c.lam, alpha, c.discount,
@@ -327,10 +328,10 @@ class MBAC(AgentBase):
                 bootstrap_q=lambda s, a: self.pair_value(target_critic(s, a), k_pair), truncated=truncated)
             # The critics regress the real rows and the imagined pairs of the targets' rollout alike.
             flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731  [k, B, ...] -> [k B, ...]
-            critic_obs = jnp.concatenate([b.obs, flat(path["obs"])])
-            critic_actions = jnp.concatenate([b.action, flat(path["action"])])
-            critic_targets = jnp.concatenate([targets, flat(path["target"])])
-            critic_weights = jnp.concatenate([jnp.ones_like(targets), flat(path["weight"])])
+            critic_rows = (jnp.concatenate([b.obs, flat(path["obs"])]),
+                           jnp.concatenate([b.action, flat(path["action"])]),
+                           jnp.concatenate([targets, flat(path["target"])]),
+                           jnp.concatenate([jnp.ones_like(targets), flat(path["weight"])]))
         elif c.value_kind == "q":
             targets = losses.imagined_q_targets(
                 b.reward, b.next_obs, b.terminated, c.n_step, c.lam, alpha, c.discount, k_target,
@@ -343,8 +344,7 @@ class MBAC(AgentBase):
                 model_step=model_step, unroll=c.unroll_imagination,
                 bootstrap_value=lambda s: self.pair_value(target_critic(s, None), k_pair),
                 truncated=truncated)
-        if critic_targets is None:
-            critic_targets = targets
+        critic_obs, critic_actions, critic_targets, critic_weights = critic_rows or (b.obs, b.action, targets, None)
         (critic_loss, _), grads = jax.value_and_grad(losses.ensemble_regression_loss, has_aux=True)(
             state.critic.params, lambda p: self.critic_values(p, model.normalizer, critic_obs, critic_actions),
             critic_targets, critic_weights)
