@@ -585,10 +585,18 @@ def imagined_q_targets(
     ``n_step = 1`` is SAC's target ``r + gamma (1 - d) (Q'(s', a') - alpha log pi(a'|s'))``;
     ``truncated`` with ``lam = 1`` is the ``n``-step return. Constant."""
     chex.assert_rank([reward, next_obs, terminated], [1, 2, 1])
+    rollout, soft_q = _soft_q_rollout(next_obs, n_step, alpha, key, policy_sample, model_step, bootstrap_q, unroll)
+    return _q_target(reward, terminated, rollout, soft_q, lam, alpha, discount, truncated)
+
+
+def _soft_q_rollout(next_obs: jax.Array, n_step: int, alpha: float | jax.Array, key: jax.Array,
+                    policy_sample: Callable, model_step: Callable, bootstrap_q: Callable,
+                    unroll: bool) -> tuple[dict[str, jax.Array], jax.Array]:
+    """The :func:`imagine_batch` rollout of ``n_step - 1`` steps from ``next_obs`` and the soft
+    values ``Q'(s~_j, a~_j) - alpha log pi(a~_j|s~_j) [n, B]`` of its states."""
     rollout = imagine_batch(next_obs, n_step - 1, key, policy_sample=policy_sample, model_step=model_step,
                             unroll=unroll)
-    soft_q = bootstrap_q(rollout["states"], rollout["actions"]) - alpha * rollout["log_probs"]  # [n, B]
-    return _q_target(reward, terminated, rollout, soft_q, lam, alpha, discount, truncated)
+    return rollout, bootstrap_q(rollout["states"], rollout["actions"]) - alpha * rollout["log_probs"]
 
 
 def _q_target(reward: jax.Array, terminated: jax.Array, rollout: dict[str, jax.Array], soft_q: jax.Array,
@@ -635,9 +643,7 @@ def imagined_q_path_targets(
     chex.assert_rank([reward, next_obs, terminated], [1, 2, 1])
     if not 1 <= path_states <= n_step - 1:
         raise ValueError(f"path_states must be in [1, n_step - 1 = {n_step - 1}], got {path_states}")
-    rollout = imagine_batch(next_obs, n_step - 1, key, policy_sample=policy_sample, model_step=model_step,
-                            unroll=unroll)
-    soft_q = bootstrap_q(rollout["states"], rollout["actions"]) - alpha * rollout["log_probs"]  # [n, B]
+    rollout, soft_q = _soft_q_rollout(next_obs, n_step, alpha, key, policy_sample, model_step, bootstrap_q, unroll)
     targets = _q_target(reward, terminated, rollout, soft_q, lam, alpha, discount, truncated)
     path_targets = []
     for j in range(path_states):  # the suffix of the rollout from s~_{j+1}, and the pair before it
