@@ -647,8 +647,7 @@ def imagined_q_path_targets(
     targets = _q_target(reward, terminated, rollout, soft_q, lam, alpha, discount, truncated)
     path_targets = []
     for j in range(path_states):  # the suffix of the rollout from s~_{j+1}, and the pair before it
-        suffix = {name: rollout[name][j + 1:] for name in ("states", "actions", "log_probs")}
-        suffix.update(rewards=rollout["rewards"][j + 1:], continuations=rollout["continuations"][j + 1:])
+        suffix = {name: x[j + 1:] for name, x in rollout.items()}
         path_targets.append(_q_target(rollout["rewards"][j], 1.0 - rollout["continuations"][j], suffix,
                                       soft_q[j + 1:], lam, alpha, discount, truncated))
     not_done = 1.0 - terminated.astype(reward.dtype)

@@ -854,8 +854,8 @@ def test_path_targets_by_hand_and_the_real_rows_unchanged():
 
 
 def test_critic_path_states_add_weighted_imagined_rows_to_the_critics_loss():
-    """With ``critic_path_states`` the critics' step is the gradient of the weighted regression
-    over the real rows and the imagined pairs together; the model's step is unchanged."""
+    """With ``critic_path_states`` the imagined pairs enter the critics' loss beside the real rows:
+    the loss and the critics' step change, the real rows' targets and the model's step do not."""
     def updated(k):
         agent = make_agent(Config(**{**TINY, "n_step": 3, "critic_path_states": k}), 3, [-2.0], [2.0])
         state, replay = _fill(agent)
